@@ -1,0 +1,300 @@
+//! One MCAP file, as a rosbag2 storage file or a bare `.mcap`: chunked or not, zstd / lz4 /
+//! uncompressed chunks, with or without a summary section.
+//!
+//! Opening reads only the summary (footer -> summary section) when it has channels and
+//! statistics; otherwise it scans the file once, record by record, to learn channels and
+//! counts. Streaming reads the file front to back through the mcap crate's incremental
+//! reader: memory follows the largest chunk, never the file size (no memory map).
+
+use super::BagError;
+use mcap::records::Record;
+use mcap::sans_io::linear_reader::{LinearReadEvent, LinearReader, LinearReaderOptions};
+use mcap::sans_io::summary_reader::{SummaryReadEvent, SummaryReader, SummaryReaderOptions};
+use std::collections::BTreeMap;
+use std::io::{BufReader, Read, Seek};
+use std::path::{Path, PathBuf};
+
+/// No single record (outside a chunk's compressed data) may claim more than this: a corrupt
+/// length then fails cleanly instead of asking for an absurd allocation.
+const RECORD_LENGTH_LIMIT: usize = 1 << 30;
+
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct McapChannel {
+    pub id: u16,
+    pub topic: String,
+    pub message_encoding: String,
+    /// Schema name (the ROS type), empty for schemaless channels.
+    pub schema_name: String,
+    pub schema_encoding: String,
+    /// Schema text (for `ros2msg`, the message definition).
+    pub schema_text: Option<String>,
+}
+
+/// An opened (and summarized) MCAP file.
+#[derive(Debug)]
+pub struct McapFile {
+    /// The user's file (what errors name).
+    pub path: PathBuf,
+    /// The file actually read (a decompressed copy for `*.mcap.zstd`).
+    read_path: PathBuf,
+    pub channels: BTreeMap<u16, McapChannel>,
+    /// Messages per channel id.
+    pub counts: BTreeMap<u16, u64>,
+    /// (min, max) log time, `None` when the file holds no message.
+    pub time_range: Option<(u64, u64)>,
+    /// The file has a summary section with statistics (counts come from it).
+    pub has_summary: bool,
+    /// What stopped the scan of a summary-less file early (truncation, corruption).
+    pub scan_error: Option<String>,
+    pub profile: Option<String>,
+    pub library: Option<String>,
+}
+
+fn reader_options() -> LinearReaderOptions {
+    LinearReaderOptions::default()
+        .with_validate_chunk_crcs(true)
+        .with_record_length_limit(RECORD_LENGTH_LIMIT)
+}
+
+fn channel_from(ch: &mcap::Channel<'_>) -> McapChannel {
+    let (schema_name, schema_encoding, schema_text) = match &ch.schema {
+        Some(s) => (
+            s.name.clone(),
+            s.encoding.clone(),
+            Some(String::from_utf8_lossy(&s.data).into_owned()),
+        ),
+        None => (String::new(), String::new(), None),
+    };
+    McapChannel {
+        id: ch.id,
+        topic: ch.topic.clone(),
+        message_encoding: ch.message_encoding.clone(),
+        schema_name,
+        schema_encoding,
+        schema_text,
+    }
+}
+
+/// Reads the summary section, `Ok(None)` when the file has none.
+fn read_summary(path: &Path) -> Result<Option<mcap::Summary>, BagError> {
+    let mut file = std::fs::File::open(path).map_err(|e| BagError::io(path, e))?;
+    let size = file.metadata().map_err(|e| BagError::io(path, e))?.len();
+    let mcap_err = |source| BagError::Mcap {
+        path: path.to_path_buf(),
+        at: None,
+        source,
+    };
+    let mut reader = SummaryReader::new_with_options(
+        SummaryReaderOptions::default()
+            .with_file_size(size)
+            .with_record_length_limit(RECORD_LENGTH_LIMIT),
+    );
+    while let Some(event) = reader.next_event() {
+        match event.map_err(mcap_err)? {
+            SummaryReadEvent::ReadRequest(need) => {
+                let n = file
+                    .read(reader.insert(need))
+                    .map_err(|e| BagError::io(path, e))?;
+                reader.notify_read(n);
+            }
+            SummaryReadEvent::SeekRequest(to) => {
+                let pos = file.seek(to).map_err(|e| BagError::io(path, e))?;
+                reader.notify_seeked(pos);
+            }
+        }
+    }
+    Ok(reader.finish())
+}
+
+impl McapFile {
+    /// Opens `read_path` (an uncompressed MCAP file); `label` is the path errors name.
+    pub fn open(read_path: &Path, label: &Path) -> Result<McapFile, BagError> {
+        let mut file = McapFile {
+            path: label.to_path_buf(),
+            read_path: read_path.to_path_buf(),
+            channels: BTreeMap::new(),
+            counts: BTreeMap::new(),
+            time_range: None,
+            has_summary: false,
+            scan_error: None,
+            profile: None,
+            library: None,
+        };
+        check_magic(read_path, label)?;
+        // A truncated or damaged end is no reason to give up: the scan below reads what is there.
+        let summary = read_summary(read_path).ok().flatten();
+        match summary {
+            Some(summary) if summary.stats.is_some() && !summary.channels.is_empty() => {
+                file.has_summary = true;
+                for ch in summary.channels.values() {
+                    file.channels.insert(ch.id, channel_from(ch));
+                }
+                if let Some(stats) = &summary.stats {
+                    file.counts = stats.channel_message_counts.clone();
+                    if stats.message_count > 0 {
+                        file.time_range = Some((stats.message_start_time, stats.message_end_time));
+                    }
+                }
+                file.read_header()?;
+            }
+            _ => file.scan()?,
+        }
+        Ok(file)
+    }
+
+    /// Reads the header record (profile, library): the first record after the magic.
+    fn read_header(&mut self) -> Result<(), BagError> {
+        let mut f =
+            std::fs::File::open(&self.read_path).map_err(|e| BagError::io(&self.path, e))?;
+        let mut reader = LinearReader::new_with_options(reader_options());
+        while let Some(event) = reader.next_event() {
+            match event {
+                Ok(LinearReadEvent::ReadRequest(need)) => {
+                    let n = f
+                        .read(reader.insert(need))
+                        .map_err(|e| BagError::io(&self.path, e))?;
+                    reader.notify_read(n);
+                }
+                Ok(LinearReadEvent::Record { opcode, data }) => {
+                    if let Ok(Record::Header(h)) = mcap::parse_record(opcode, data) {
+                        self.profile = Some(h.profile);
+                        self.library = Some(h.library);
+                    }
+                    return Ok(());
+                }
+                Err(_) => return Ok(()),
+            }
+        }
+        Ok(())
+    }
+
+    /// One pass over every record: channels, schemas, message counts and times.
+    fn scan(&mut self) -> Result<(), BagError> {
+        let f = std::fs::File::open(&self.read_path).map_err(|e| BagError::io(&self.path, e))?;
+        let mut f = BufReader::new(f);
+        let mut reader = LinearReader::new_with_options(reader_options());
+        let mut schemas: BTreeMap<u16, (String, String, String)> = BTreeMap::new();
+        while let Some(event) = reader.next_event() {
+            let record = match event {
+                Ok(LinearReadEvent::ReadRequest(need)) => {
+                    let n = f
+                        .read(reader.insert(need))
+                        .map_err(|e| BagError::io(&self.path, e))?;
+                    reader.notify_read(n);
+                    continue;
+                }
+                Ok(LinearReadEvent::Record { opcode, data }) => mcap::parse_record(opcode, data),
+                Err(e) => Err(e),
+            };
+            let record = match record {
+                Ok(r) => r,
+                Err(e) => {
+                    self.scan_error = Some(e.to_string());
+                    break;
+                }
+            };
+            match record {
+                Record::Header(h) => {
+                    self.profile = Some(h.profile);
+                    self.library = Some(h.library);
+                }
+                Record::Schema { header, data } => {
+                    let text = String::from_utf8_lossy(&data).into_owned();
+                    schemas.insert(header.id, (header.name, header.encoding, text));
+                }
+                Record::Channel(ch) => {
+                    let (schema_name, schema_encoding, schema_text) =
+                        match schemas.get(&ch.schema_id) {
+                            Some((n, e, t)) => (n.clone(), e.clone(), Some(t.clone())),
+                            None => (String::new(), String::new(), None),
+                        };
+                    self.channels.insert(
+                        ch.id,
+                        McapChannel {
+                            id: ch.id,
+                            topic: ch.topic,
+                            message_encoding: ch.message_encoding,
+                            schema_name,
+                            schema_encoding,
+                            schema_text,
+                        },
+                    );
+                }
+                Record::Message { header, .. } => {
+                    let count = self.counts.entry(header.channel_id).or_insert(0);
+                    *count = count.saturating_add(1);
+                    let t = header.log_time;
+                    self.time_range = Some(match self.time_range {
+                        None => (t, t),
+                        Some((lo, hi)) => (lo.min(t), hi.max(t)),
+                    });
+                }
+                _ => {}
+            }
+        }
+        Ok(())
+    }
+
+    pub fn message_count(&self) -> u64 {
+        self.counts.values().fold(0u64, |a, &c| a.saturating_add(c))
+    }
+
+    /// Streams the file's messages in file order.
+    pub fn stream(&self) -> Result<McapStream, BagError> {
+        let f = std::fs::File::open(&self.read_path).map_err(|e| BagError::io(&self.path, e))?;
+        let reader = mcap::io::MessageReader::new_with_options(
+            BufReader::with_capacity(1 << 16, f),
+            reader_options(),
+        );
+        Ok(McapStream { reader })
+    }
+}
+
+fn check_magic(read_path: &Path, label: &Path) -> Result<(), BagError> {
+    let mut f = std::fs::File::open(read_path).map_err(|e| BagError::io(label, e))?;
+    let mut magic = [0u8; 8];
+    let mut got = 0;
+    while got < magic.len() {
+        match f.read(&mut magic[got..]) {
+            Ok(0) => break,
+            Ok(n) => got += n,
+            Err(e) => return Err(BagError::io(label, e)),
+        }
+    }
+    if got < magic.len() || magic[..] != *mcap::MAGIC {
+        return Err(BagError::NotABag {
+            path: label.to_path_buf(),
+            reason: "no MCAP magic at the start of the file".into(),
+        });
+    }
+    Ok(())
+}
+
+/// A message as the MCAP file has it.
+pub struct McapItem {
+    /// Shared with the reader: no copy per message.
+    pub channel: std::sync::Arc<mcap::Channel<'static>>,
+    pub log_time: u64,
+    pub publish_time: u64,
+    pub data: Vec<u8>,
+}
+
+pub struct McapStream {
+    reader: mcap::io::MessageReader<BufReader<std::fs::File>>,
+}
+
+impl McapStream {
+    /// The next message, an error (after which the file yields nothing more), or the end.
+    pub fn next_item(&mut self) -> Option<Result<McapItem, mcap::McapError>> {
+        let message = match self.reader.next()? {
+            Ok(m) => m,
+            Err(e) => return Some(Err(e)),
+        };
+        Some(Ok(McapItem {
+            channel: message.channel,
+            log_time: message.log_time,
+            publish_time: message.publish_time,
+            data: message.data.into_owned(),
+        }))
+    }
+}

@@ -1,0 +1,41 @@
+//! The stages in pipeline order. Each stage binary and `canopy run` call the same function, so
+//! the two paths cannot drift apart.
+
+use std::path::Path;
+
+use canopy::config::Pipeline;
+
+/// What a stage did.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Outcome {
+    Done,
+    /// The stage is not built yet: it says so and produces nothing (never a fake result).
+    NotImplemented,
+}
+
+/// Pipeline order.
+pub const ORDER: [&str; 4] = ["ingest", "canon", "train", "eval"];
+
+/// Line printed (and exit status 2) by a stage that is not built yet.
+pub fn not_implemented_line(stage: &str) -> String {
+    format!("{stage}: not implemented yet")
+}
+
+/// Runs one stage of `pipeline` (loaded from `pipeline_path`) as `canopy run` does.
+pub fn run_stage(
+    stage: &str,
+    _pipeline_path: &Path,
+    _pipeline: &Pipeline,
+    _quiet: bool,
+) -> anyhow::Result<Outcome> {
+    match stage {
+        "ingest" | "canon" | "train" | "eval" => Ok(Outcome::NotImplemented),
+        other => anyhow::bail!("unknown stage `{other}`"),
+    }
+}
+
+/// `main` of a stage binary that is not built yet: exit status 2 with the standard line.
+pub fn not_implemented_main(stage: &str) -> std::process::ExitCode {
+    eprintln!("{}", not_implemented_line(stage));
+    std::process::ExitCode::from(2)
+}

@@ -1,0 +1,61 @@
+//! What to do with a frame that has fewer valid (cropped) points than requested.
+
+use super::error::CloudError;
+use super::fps::fps;
+
+/// The pipeline file's `pad_policy` (`"drop"` or `"pad"`), default `drop`.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum PadPolicy {
+    /// Reject the frame with [`CloudError::TooFewPoints`] (ingest drops it and counts it).
+    #[default]
+    Drop,
+    /// Sample all `valid` points (FPS order from `start`), then repeat that selection
+    /// cyclically up to `n`: entry k is selection[k % valid]. An empty cloud is still an error.
+    Pad,
+}
+
+/// FPS picks of one frame and how they were obtained.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct Sample {
+    /// Indices into the cloud, `n` of them, in selection order (then the cyclic repeats).
+    pub indices: Vec<u32>,
+    /// Number of points the cloud had.
+    pub valid: usize,
+    /// How many entries are repeats (0 unless padded).
+    pub padded: usize,
+}
+
+/// Repeats `selection` cyclically to length `n` (`selection` must be non-empty to produce any).
+pub fn pad_cyclic(selection: &[u32], n: usize) -> Vec<u32> {
+    selection
+        .iter()
+        .copied()
+        .cycle()
+        .take(if selection.is_empty() { 0 } else { n })
+        .collect()
+}
+
+/// `n` FPS picks (fast exact version) from `start`, with `policy` for clouds smaller than `n`.
+pub fn sample_indices(
+    points: &[[f32; 3]],
+    n: usize,
+    start: usize,
+    policy: PadPolicy,
+) -> Result<Sample, CloudError> {
+    let valid = points.len();
+    if n > valid && policy == PadPolicy::Pad && n > 0 && valid > 0 {
+        let all = fps(points, valid, start)?;
+        return Ok(Sample {
+            indices: pad_cyclic(&all, n),
+            valid,
+            padded: n - valid,
+        });
+    }
+    let indices = fps(points, n, start)?;
+    Ok(Sample {
+        indices,
+        valid,
+        padded: 0,
+    })
+}

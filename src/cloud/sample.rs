@@ -1,0 +1,115 @@
+//! The whole per-frame chain for ingest: deproject -> base frame + crop -> FPS (with pad policy),
+//! returning the picked base-frame points and their pixel indices (for colours).
+
+use super::crop::{CropBox, CroppedCloud, Extrinsic, transform_and_crop};
+use super::deproject::{CameraPoints, Deprojector, Depth, DepthRange};
+use super::error::CloudError;
+use super::intrinsics::Intrinsics;
+use super::pad::{PadPolicy, sample_indices};
+
+/// The sampled points of one frame, in selection order.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct SampledCloud {
+    /// Base-frame coordinates (metres, f32) of the picks.
+    pub base: Vec<[f32; 3]>,
+    /// Camera-frame coordinates of the picks (what FPS ran on).
+    pub cam: Vec<[f32; 3]>,
+    /// Pixel index `v * width + u` of each pick.
+    pub pixel: Vec<u32>,
+    /// Valid points after the crop (what FPS sampled from).
+    pub valid: usize,
+    /// Entries that repeat earlier picks (pad policy), 0 otherwise.
+    pub padded: usize,
+}
+
+/// FPS settings of the pipeline file.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct FpsConfig {
+    pub n_points: usize,
+    /// Index into the cropped, row-major list of the first pick (default 0).
+    pub start: usize,
+    pub pad: PadPolicy,
+}
+
+/// Crops to `bbox` in the base frame, then samples `cfg.n_points` on the camera-frame coordinates.
+pub fn crop_and_sample(
+    points: &CameraPoints,
+    extrinsic: &Extrinsic,
+    bbox: &CropBox,
+    cfg: &FpsConfig,
+) -> Result<SampledCloud, CloudError> {
+    let cropped = transform_and_crop(points, extrinsic, bbox)?;
+    sample_cropped(&cropped, cfg)
+}
+
+/// Samples an already cropped cloud.
+pub fn sample_cropped(cloud: &CroppedCloud, cfg: &FpsConfig) -> Result<SampledCloud, CloudError> {
+    let s = sample_indices(&cloud.cam, cfg.n_points, cfg.start, cfg.pad)?;
+    let mut out = SampledCloud {
+        valid: s.valid,
+        padded: s.padded,
+        ..SampledCloud::default()
+    };
+    for &i in &s.indices {
+        let i = i as usize;
+        // Every index comes from FPS over `cloud.cam`, whose three vectors have one length.
+        if let (Some(&b), Some(&c), Some(&px)) =
+            (cloud.base.get(i), cloud.cam.get(i), cloud.pixel.get(i))
+        {
+            out.base.push(b);
+            out.cam.push(c);
+            out.pixel.push(px);
+        }
+    }
+    Ok(out)
+}
+
+/// One camera's whole chain, set up once per bag and applied to every depth frame.
+#[derive(Debug, Clone, PartialEq)]
+pub struct FrameSampler {
+    deprojector: Deprojector,
+    extrinsic: Extrinsic,
+    bbox: CropBox,
+    fps: FpsConfig,
+}
+
+impl FrameSampler {
+    pub fn new(
+        intrinsics: Intrinsics,
+        range: DepthRange,
+        extrinsic: Extrinsic,
+        bbox: CropBox,
+        fps: FpsConfig,
+    ) -> Result<Self, CloudError> {
+        extrinsic.validate()?;
+        bbox.validate()?;
+        if fps.n_points == 0 {
+            return Err(CloudError::ZeroSamples);
+        }
+        Ok(Self {
+            deprojector: Deprojector::new(intrinsics, range)?,
+            extrinsic,
+            bbox,
+            fps,
+        })
+    }
+
+    pub fn deprojector(&self) -> &Deprojector {
+        &self.deprojector
+    }
+
+    /// Deproject, crop and sample one frame (with a per-frame extrinsic, e.g. from `/tf`).
+    pub fn sample_with(
+        &self,
+        depth: Depth<'_>,
+        extrinsic: &Extrinsic,
+    ) -> Result<SampledCloud, CloudError> {
+        let points = self.deprojector.deproject(depth)?;
+        crop_and_sample(&points, extrinsic, &self.bbox, &self.fps)
+    }
+
+    /// Deproject, crop and sample one frame with the fixed extrinsic.
+    pub fn sample(&self, depth: Depth<'_>) -> Result<SampledCloud, CloudError> {
+        self.sample_with(depth, &self.extrinsic)
+    }
+}

@@ -1,0 +1,14 @@
+//! canopy: ROS 2 RGB-D robot demonstrations -> cropped, farthest-point-sampled point clouds ->
+//! canonicalized datasets (LeRobot v3.0 Parquet) -> Canonical Policy training.
+//!
+//! Data flows one way: bag -> msg -> sync -> cloud -> canon -> dataset -> train -> eval.
+//! `geometry` serves everyone and imports nothing of ours; `bag`/`msg` know nothing of clouds;
+//! `dataset` knows nothing of burn. Library code never prints.
+
+pub mod bag;
+pub mod cloud;
+pub mod config;
+pub mod dataset;
+pub mod geometry;
+pub mod msg;
+pub mod synth;
