@@ -185,6 +185,10 @@ pub struct IngestConfig {
     pub fps_start: usize,
     #[serde(default = "default_too_few_points")]
     pub too_few_points: TooFewPoints,
+    /// Accept a CameraInfo with non-zero distortion and deproject with the pinhole model anyway
+    /// (only when D is known to be negligible; default: such a bag is an error).
+    #[serde(default)]
+    pub ignore_distortion: bool,
     /// Store `observation.colors` when `color_topic` is set.
     #[serde(default = "default_true")]
     pub store_colors: bool,

@@ -5,10 +5,14 @@
 //! `geometry` serves everyone and imports nothing of ours; `bag`/`msg` know nothing of clouds;
 //! `dataset` knows nothing of burn. Library code never prints.
 
+pub mod action;
 pub mod bag;
 pub mod cloud;
 pub mod config;
 pub mod dataset;
 pub mod geometry;
+pub mod ingest;
 pub mod msg;
+pub mod sync;
 pub mod synth;
+pub mod tf;

@@ -1,8 +1,74 @@
-//! `canopy-ingest`: not built yet (see the README's stage list).
+//! `canopy-ingest --pipeline P.toml -o OUT [INPUT...]`: ROS 2 RGB-D bags -> clouds dataset.
 
 #[path = "../cli/mod.rs"]
 mod cli;
 
-fn main() -> std::process::ExitCode {
-    cli::stages::not_implemented_main("ingest")
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+use anyhow::Context;
+use clap::Parser;
+
+#[derive(Parser)]
+#[command(
+    name = "canopy-ingest",
+    version,
+    about = "ROS 2 RGB-D bags -> cropped, FPS-sampled point-cloud dataset (LeRobot v3.0 Parquet)"
+)]
+struct Args {
+    /// The pipeline file ([ingest] section).
+    #[arg(long, short)]
+    pipeline: PathBuf,
+    /// Output dataset directory (default: <run.output_dir>/clouds).
+    #[arg(long, short)]
+    out: Option<PathBuf>,
+    /// Bag directories, .mcap / .db3 files, or folders to search (default: [run] inputs).
+    inputs: Vec<PathBuf>,
+    /// Bags converted in parallel (default: one per core).
+    #[arg(long, short)]
+    jobs: Option<usize>,
+    /// Convert only shard i of n (sorted inputs i, i+n, ...); finalize with a run without --shard.
+    #[arg(long)]
+    shard: Option<String>,
+    /// No progress bars.
+    #[arg(long, short)]
+    quiet: bool,
+}
+
+fn main() -> ExitCode {
+    match real_main() {
+        Ok(true) => ExitCode::SUCCESS,
+        Ok(false) => ExitCode::FAILURE,
+        Err(e) => {
+            eprintln!("canopy-ingest: error: {e:#}");
+            ExitCode::FAILURE
+        }
+    }
+}
+
+fn real_main() -> anyhow::Result<bool> {
+    let args = Args::parse();
+    let pipeline = canopy::config::Pipeline::load(&args.pipeline)
+        .with_context(|| format!("loading {}", args.pipeline.display()))?;
+    let inputs = if args.inputs.is_empty() {
+        pipeline.run.inputs.clone()
+    } else {
+        args.inputs
+    };
+    let out = args
+        .out
+        .unwrap_or_else(|| cli::stages::stage_dir(&pipeline, "ingest"));
+    let shard = args
+        .shard
+        .as_deref()
+        .map(cli::ingest::parse_shard)
+        .transpose()?;
+    cli::ingest::run(&cli::ingest::IngestArgs {
+        pipeline,
+        inputs,
+        out,
+        jobs: args.jobs.unwrap_or_else(cli::stages::default_jobs),
+        shard,
+        quiet: args.quiet,
+    })
 }

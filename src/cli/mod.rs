@@ -3,4 +3,5 @@
 
 #![allow(dead_code)]
 
+pub mod ingest;
 pub mod stages;

@@ -21,15 +21,42 @@ pub fn not_implemented_line(stage: &str) -> String {
     format!("{stage}: not implemented yet")
 }
 
+/// Where a stage writes under `[run] output_dir`.
+pub fn stage_dir(pipeline: &Pipeline, stage: &str) -> std::path::PathBuf {
+    let sub = match stage {
+        "ingest" => "clouds",
+        "canon" => "canonical",
+        other => other,
+    };
+    pipeline.run.output_dir.join(sub)
+}
+
+/// Default parallelism: one bag per core.
+pub fn default_jobs() -> usize {
+    std::thread::available_parallelism().map_or(1, |n| n.get())
+}
+
 /// Runs one stage of `pipeline` (loaded from `pipeline_path`) as `canopy run` does.
 pub fn run_stage(
     stage: &str,
     _pipeline_path: &Path,
-    _pipeline: &Pipeline,
-    _quiet: bool,
+    pipeline: &Pipeline,
+    quiet: bool,
 ) -> anyhow::Result<Outcome> {
     match stage {
-        "ingest" | "canon" | "train" | "eval" => Ok(Outcome::NotImplemented),
+        "ingest" => {
+            let args = super::ingest::IngestArgs {
+                pipeline: pipeline.clone(),
+                inputs: pipeline.run.inputs.clone(),
+                out: stage_dir(pipeline, "ingest"),
+                jobs: default_jobs(),
+                shard: None,
+                quiet,
+            };
+            anyhow::ensure!(super::ingest::run(&args)?, "some inputs failed to convert");
+            Ok(Outcome::Done)
+        }
+        "canon" | "train" | "eval" => Ok(Outcome::NotImplemented),
         other => anyhow::bail!("unknown stage `{other}`"),
     }
 }

@@ -26,6 +26,8 @@ pub mod topics {
     pub const COLOR_COMPRESSED: &str = "/camera/color/image_raw/compressed";
     pub const CAMERA_INFO: &str = "/camera/aligned_depth_to_color/camera_info";
     pub const EE_POSE: &str = "/franka/ee_pose";
+    /// Commanded TCP pose (packed RGB-D folders publish one: the pose 0.1 s ahead).
+    pub const TARGET_POSE: &str = "/franka/target_pose";
     pub const GRIPPER: &str = "/franka/gripper/joint_states";
     pub const TF_STATIC: &str = "/tf_static";
     pub const BASE_FRAME: &str = "panda_link0";

@@ -237,8 +237,8 @@ fn scripted_tcp(t: f64) -> (Se3, f64) {
     (pose, width)
 }
 
-/// Writes every frame of `folder` (in order) plus `/tf_static`, CameraInfo, EE pose (50 Hz)
-/// and gripper (20 Hz) streams covering the frames.
+/// Writes every frame of `folder` (in order) plus `/tf_static`, CameraInfo, EE pose and
+/// commanded target pose (50 Hz) and gripper (20 Hz) streams covering the frames.
 pub fn write_rgbd(
     sink: &mut dyn BagWriter,
     folder: &RgbdFolder,
@@ -251,6 +251,7 @@ pub fn write_rgbd(
     rec.add_topic::<Image>(topics::DEPTH, true)?;
     rec.add_topic::<CompressedImage>(topics::COLOR_COMPRESSED, true)?;
     rec.add_topic::<PoseStamped>(topics::EE_POSE, false)?;
+    rec.add_topic::<PoseStamped>(topics::TARGET_POSE, false)?;
     rec.add_topic::<JointState>(topics::GRIPPER, false)?;
 
     let t0 = settings.start_ns;
@@ -291,8 +292,15 @@ pub fn write_rgbd(
         let log = stamp + 2_000_000;
         match ev {
             Ev::Pose => {
-                let (tcp, _) = scripted_tcp((stamp - t0) as f64 * 1e-9);
-                rec.write(topics::EE_POSE, log, &ee_pose(stamp, &tcp)?, None)?;
+                let t = (stamp - t0) as f64 * 1e-9;
+                rec.write(
+                    topics::EE_POSE,
+                    log,
+                    &ee_pose(stamp, &scripted_tcp(t).0)?,
+                    None,
+                )?;
+                let target = ee_pose(stamp, &scripted_tcp(t + 0.1).0)?;
+                rec.write(topics::TARGET_POSE, log, &target, None)?;
             }
             Ev::Gripper => {
                 let (_, w) = scripted_tcp((stamp - t0) as f64 * 1e-9);

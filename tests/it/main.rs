@@ -5,5 +5,7 @@ mod cloud;
 mod config;
 mod dataset;
 mod geometry;
+mod ingest;
 mod msg;
+mod sync;
 mod synth;

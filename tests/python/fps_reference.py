@@ -24,7 +24,8 @@ give the same set.
 
 Each tests/data/fps_reference/<frame>.json holds the frame's settings, `valid_count` (points after
 the depth test and the crop), `picks_sorted` (Open3D's picks as sorted indices into the cropped
-list) and `picks_in_order` (the numpy FPS, selection order). tests/it/cloud.rs reads the same depth
+list), `picks_xyz` (Open3D's output points, index order) and `picks_in_order` (the numpy FPS,
+selection order). tests/it/cloud.rs reads the same depth
 files, runs canopy's fps (both versions) and asserts the same count and the same set (and order).
 
 --bench times Open3D on the clouds of benches/fps.rs (see its doc: redwood frame 00000 upsampled
@@ -146,13 +147,15 @@ def fps_numpy(pts, n, start):
 
 
 def open3d_fps(pts, n, start):
-    """Open3D's picks as sorted indices into pts (mapped back through the unique coordinates)."""
+    """Open3D's picks as sorted indices into pts (mapped back through the unique coordinates), and
+    Open3D's own output coordinates in that order (f64 copies of the f32 values: exact in JSON)."""
     pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(pts.astype(np.float64)))
     down = pcd.farthest_point_down_sample(n, start_index=start)
     lookup = {tuple(q): i for i, q in enumerate(pts.astype(np.float64).tolist())}
     if len(lookup) != len(pts):
         raise ValueError("duplicate coordinates: Open3D's picks cannot be mapped back to indices")
-    return sorted(lookup[tuple(q)] for q in np.asarray(down.points).tolist())
+    got = sorted((lookup[tuple(q)], q) for q in np.asarray(down.points).tolist())
+    return [i for i, _ in got], [q for _, q in got]
 
 
 def check_open3d_sum_order():
@@ -176,7 +179,7 @@ def make_references():
         assert raw.shape == (intr["height"], intr["width"]), path
         pts, _pixels = deproject(raw, intr["fx"], intr["fy"], intr["cx"], intr["cy"], intr["depth_scale"])
         cropped = crop(pts)
-        o3d_sorted = open3d_fps(cropped, N_SAMPLES, START)
+        o3d_sorted, o3d_xyz = open3d_fps(cropped, N_SAMPLES, START)
         order = fps_numpy(cropped, N_SAMPLES, START)
         if sorted(order) != o3d_sorted:
             raise AssertionError(f"{name}: numpy textbook FPS and Open3D disagree")
@@ -201,6 +204,7 @@ def make_references():
             "open3d_version": o3d.__version__,
             "picks_sorted": o3d_sorted,
             "picks_in_order": order,
+            "picks_xyz": o3d_xyz,
         }
         with open(os.path.join(OUT, f"{name}.json"), "w") as f:
             json.dump(rec, f, indent=None, separators=(",", ":"))
