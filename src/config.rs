@@ -678,7 +678,7 @@ impl Pipeline {
                 format!("{d} is not divisible by train.n_groups = {}", tr.n_groups),
             ));
         }
-        if tr.kernel_size % 2 == 0 {
+        if tr.kernel_size.is_multiple_of(2) {
             return Err(bad(
                 "train.kernel_size",
                 format!("must be odd, got {}", tr.kernel_size),

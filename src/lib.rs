@@ -7,11 +7,14 @@
 
 pub mod action;
 pub mod bag;
+pub mod canon;
 pub mod cloud;
 pub mod config;
 pub mod dataset;
 pub mod geometry;
 pub mod ingest;
+pub mod inspect;
+pub mod model;
 pub mod msg;
 pub mod sync;
 pub mod synth;

@@ -1,8 +1,61 @@
-//! `canopy-canon`: not built yet (see the README's stage list).
+//! `canopy-canon --pipeline P.toml [-o OUT] [DATASET...]`: clouds dataset(s) -> canonical dataset.
 
 #[path = "../cli/mod.rs"]
 mod cli;
 
-fn main() -> std::process::ExitCode {
-    cli::stages::not_implemented_main("canon")
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+use anyhow::Context;
+use clap::Parser;
+
+#[derive(Parser)]
+#[command(
+    name = "canopy-canon",
+    version,
+    about = "Clouds dataset -> canonical frames, canonical clouds / states / actions, kNN"
+)]
+struct Args {
+    /// The pipeline file ([canon] section).
+    #[arg(long, short)]
+    pipeline: PathBuf,
+    /// Output dataset directory (default: <run.output_dir>/canonical).
+    #[arg(long, short)]
+    out: Option<PathBuf>,
+    /// Clouds datasets made by canopy-ingest (default: <run.output_dir>/clouds).
+    inputs: Vec<PathBuf>,
+    /// No progress bar.
+    #[arg(long, short)]
+    quiet: bool,
+}
+
+fn main() -> ExitCode {
+    match real_main() {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("canopy-canon: error: {e:#}");
+            ExitCode::FAILURE
+        }
+    }
+}
+
+fn real_main() -> anyhow::Result<()> {
+    let args = Args::parse();
+    let pipeline = canopy::config::Pipeline::load(&args.pipeline)
+        .with_context(|| format!("loading {}", args.pipeline.display()))?;
+    let inputs = if args.inputs.is_empty() {
+        vec![cli::stages::stage_dir(&pipeline, "ingest")]
+    } else {
+        args.inputs
+    };
+    let out = args
+        .out
+        .unwrap_or_else(|| cli::stages::stage_dir(&pipeline, "canon"));
+    cli::canon::run(&cli::canon::CanonArgs {
+        pipeline_text: pipeline.resolved_toml(),
+        pipeline,
+        inputs,
+        out,
+        quiet: args.quiet,
+    })
 }

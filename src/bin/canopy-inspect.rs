@@ -1,22 +1,63 @@
 //! `canopy-inspect PATH [--json]`: describes a bag (like `ros2 bag info`, plus warnings where
-//! metadata.yaml disagrees with the messages). Later it also inspects datasets.
+//! metadata.yaml disagrees with the messages) or a dataset (a directory with `meta/`): counts,
+//! tasks, files, schema, per-column stats and canonical flags.
+//!
+//! `canopy-inspect DATASET --png out.png [--episode E] [--frames 0,10,20]` draws one episode's
+//! clouds, raw beside canonical, in top and side views (see `canopy::inspect::figure`).
 
 use anyhow::{Context, Result};
-use clap::Parser;
+use canopy::dataset::Dataset;
+use canopy::inspect::{ColorMode, FigureOptions, episode_figure, summarize, write_png_atomic};
+use clap::{Parser, ValueEnum};
 use std::path::{Path, PathBuf};
 
 #[derive(Parser, Debug)]
 #[command(
     name = "canopy-inspect",
     version,
-    about = "Describe a bag (or, later, a dataset)"
+    about = "Describe a bag or a dataset; draw an episode's clouds (raw vs canonical)"
 )]
 struct Args {
-    /// A rosbag2 directory, its metadata.yaml, a .db3 / .db3.zstd file or a .mcap file.
+    /// A rosbag2 directory, its metadata.yaml, a .db3 / .db3.zstd file, a .mcap file, or a
+    /// dataset directory (one with meta/info.json).
     path: PathBuf,
     /// Print machine-readable JSON instead of text.
     #[arg(long)]
     json: bool,
+    /// Draw a figure of one episode into this PNG file (datasets only). Rows: frames (number
+    /// on the left). Columns: raw top (x right, y up), raw side (x right, z up), then
+    /// canonical top and side when the dataset has canonical.points. Crosses: the EE
+    /// position; red / green / blue lines: the canonical frame's x / y / z axes.
+    #[arg(long, value_name = "OUT.png")]
+    png: Option<PathBuf>,
+    /// The episode to draw.
+    #[arg(long, short, default_value_t = 0, requires = "png")]
+    episode: usize,
+    /// Frames to draw, comma separated (default: first, middle and last).
+    #[arg(long, value_delimiter = ',', requires = "png")]
+    frames: Option<Vec<usize>>,
+    /// How to colour the points.
+    #[arg(long, value_enum, default_value_t = Color::Auto, requires = "png")]
+    color: Color,
+    /// Side of one panel in pixels.
+    #[arg(long, default_value_t = canopy::inspect::figure::DEFAULT_PANEL, requires = "png")]
+    panel: u32,
+}
+
+#[derive(Debug, Clone, Copy, ValueEnum)]
+enum Color {
+    /// Stored colours when present, else height.
+    Auto,
+    /// By height (z).
+    Height,
+    /// The stored observation.colors.
+    Rgb,
+}
+
+/// A dataset: a directory with meta/info.json, or with a meta/ directory (an unfinished one,
+/// which the reader then explains).
+fn is_dataset(path: &Path) -> bool {
+    path.is_dir() && (path.join("meta/info.json").is_file() || path.join("meta").is_dir())
 }
 
 /// A bag: any regular file (the library recognizes SQLite, MCAP and zstd by content) or a
@@ -38,13 +79,68 @@ fn is_bag(path: &Path) -> bool {
     })
 }
 
+/// Writes to stdout; a closed pipe (`canopy-inspect DS | head`) ends the output quietly.
+fn emit(text: &str) -> Result<()> {
+    use std::io::Write;
+    let mut out = std::io::stdout().lock();
+    match out.write_all(text.as_bytes()).and_then(|()| out.flush()) {
+        Err(e) if e.kind() != std::io::ErrorKind::BrokenPipe => Err(e.into()),
+        _ => Ok(()),
+    }
+}
+
 fn inspect_bag(args: &Args) -> Result<()> {
     let info = canopy::bag::info(&args.path)
         .with_context(|| format!("cannot read bag {}", args.path.display()))?;
     if args.json {
-        println!("{}", serde_json::to_string_pretty(&info)?);
+        emit(&format!("{}\n", serde_json::to_string_pretty(&info)?))?;
     } else {
-        print!("{info}");
+        emit(&info.to_string())?;
+    }
+    Ok(())
+}
+
+fn inspect_dataset(args: &Args) -> Result<()> {
+    let ds = Dataset::open(&args.path)
+        .with_context(|| format!("cannot open dataset {}", args.path.display()))?;
+    if let Some(out) = &args.png {
+        let opts = FigureOptions {
+            frames: args.frames.clone(),
+            color: match args.color {
+                Color::Auto => ColorMode::Auto,
+                Color::Height => ColorMode::Height,
+                Color::Rgb => ColorMode::Stored,
+            },
+            panel: args.panel,
+        };
+        let fig = episode_figure(&ds, args.episode, &opts)?;
+        write_png_atomic(&fig.image, out)?;
+        let frames: Vec<String> = fig.frames.iter().map(usize::to_string).collect();
+        emit(&format!(
+            "{}: episode {}, frames {}, {} x {} px, {} columns ({}), coloured by {}\n",
+            out.display(),
+            fig.episode,
+            frames.join(", "),
+            fig.image.width(),
+            fig.image.height(),
+            if fig.canonical { 4 } else { 2 },
+            if fig.canonical {
+                "raw top, raw side, canonical top, canonical side"
+            } else {
+                "raw top, raw side; no canonical.points in this dataset"
+            },
+            match fig.color {
+                ColorMode::Stored => "stored colour",
+                _ => "height",
+            }
+        ))?;
+        return Ok(());
+    }
+    let summary = summarize(&ds)?;
+    if args.json {
+        emit(&format!("{}\n", serde_json::to_string_pretty(&summary)?))?;
+    } else {
+        emit(&summary.to_string())?;
     }
     Ok(())
 }
@@ -53,12 +149,18 @@ fn run(args: &Args) -> Result<()> {
     if !args.path.exists() {
         anyhow::bail!("{}: no such file or directory", args.path.display());
     }
+    if is_dataset(&args.path) {
+        return inspect_dataset(args);
+    }
+    if args.png.is_some() {
+        anyhow::bail!("{}: --png needs a dataset directory", args.path.display());
+    }
     if is_bag(&args.path) {
         return inspect_bag(args);
     }
     anyhow::bail!(
-        "{}: not a bag (no metadata.yaml, .db3 or .mcap file in it); dataset inspection is not \
-         built yet",
+        "{}: not a bag (no metadata.yaml, .db3 or .mcap file in it) and not a dataset (no \
+         meta/info.json)",
         args.path.display()
     )
 }

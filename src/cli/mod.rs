@@ -3,5 +3,6 @@
 
 #![allow(dead_code)]
 
+pub mod canon;
 pub mod ingest;
 pub mod stages;

@@ -56,7 +56,17 @@ pub fn run_stage(
             anyhow::ensure!(super::ingest::run(&args)?, "some inputs failed to convert");
             Ok(Outcome::Done)
         }
-        "canon" | "train" | "eval" => Ok(Outcome::NotImplemented),
+        "canon" => {
+            super::canon::run(&super::canon::CanonArgs {
+                pipeline: pipeline.clone(),
+                pipeline_text: pipeline.resolved_toml(),
+                inputs: vec![stage_dir(pipeline, "ingest")],
+                out: stage_dir(pipeline, "canon"),
+                quiet,
+            })?;
+            Ok(Outcome::Done)
+        }
+        "train" | "eval" => Ok(Outcome::NotImplemented),
         other => anyhow::bail!("unknown stage `{other}`"),
     }
 }

@@ -134,16 +134,16 @@ impl SyncParams {
 /// or an s1 too far after t (a pause in the stream) fall back to as-of, so a pose is never
 /// extrapolated and never interpolated across a gap longer than the as-of rule would bridge.
 pub fn pose_at(track: &PoseTrack, t: i64, params: &SyncParams) -> Result<Se3, Miss> {
-    if params.interpolate_poses {
-        if let (Some((s0, p0)), Some((s1, p1))) = track.bracket(t) {
-            let (age0, lead1) = (diff_ns(t, *s0), diff_ns(*s1, t));
-            if age0 > 0 && age0 <= params.max_age_ns && lead1 <= params.max_age_ns {
-                // s0 < t < s1; the i128 differences are exact, their f64 quotient is exact enough
-                // for any realistic span (< 2^53 ns = 104 days).
-                let span = i128::from(*s1) - i128::from(*s0);
-                let alpha = (i128::from(t) - i128::from(*s0)) as f64 / span as f64;
-                return Ok(Se3::interpolate(p0, p1, alpha));
-            }
+    if params.interpolate_poses
+        && let (Some((s0, p0)), Some((s1, p1))) = track.bracket(t)
+    {
+        let (age0, lead1) = (diff_ns(t, *s0), diff_ns(*s1, t));
+        if age0 > 0 && age0 <= params.max_age_ns && lead1 <= params.max_age_ns {
+            // s0 < t < s1; the i128 differences are exact, their f64 quotient is exact enough
+            // for any realistic span (< 2^53 ns = 104 days).
+            let span = i128::from(*s1) - i128::from(*s0);
+            let alpha = (i128::from(t) - i128::from(*s0)) as f64 / span as f64;
+            return Ok(Se3::interpolate(p0, p1, alpha));
         }
     }
     track.as_of(t, params.max_age_ns)

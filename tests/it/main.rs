@@ -1,11 +1,15 @@
 //! The one integration-test crate (one link, one binary): each module tests one area.
 
 mod bag;
+mod canon;
+mod canon_stage;
 mod cloud;
 mod config;
 mod dataset;
 mod geometry;
 mod ingest;
+mod inspect;
 mod msg;
 mod sync;
 mod synth;
+mod vn;

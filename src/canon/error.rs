@@ -1,0 +1,50 @@
+//! The canon stage's error type: every variant names the dataset, episode or frame it is about.
+
+use std::path::PathBuf;
+
+use super::canonicalize::PoseError;
+use super::estimator::EstimateError;
+use super::knn::KnnError;
+use crate::dataset::DatasetError;
+
+#[derive(Debug, thiserror::Error)]
+pub enum CanonError {
+    /// The config asks for something that cannot be built (e.g. an estimator not available).
+    #[error("`{key}`: {message}")]
+    Estimator { key: &'static str, message: String },
+    /// An input dataset the canon stage cannot take.
+    #[error("{path}: {reason}")]
+    Input { path: PathBuf, reason: String },
+    #[error(transparent)]
+    Dataset(#[from] DatasetError),
+    #[error("{episode}: frame {frame}: estimator: {source}")]
+    Estimate {
+        episode: String,
+        frame: usize,
+        #[source]
+        source: EstimateError,
+    },
+    #[error("{episode}: frame {frame}: `{column}`: {source}")]
+    Pose {
+        episode: String,
+        frame: usize,
+        column: &'static str,
+        #[source]
+        source: PoseError,
+    },
+    #[error("{episode}: frame {frame}: neighbors: {source}")]
+    Knn {
+        episode: String,
+        frame: usize,
+        #[source]
+        source: KnnError,
+    },
+    /// The estimator returned a different number of frames than clouds it was given.
+    #[error("{episode}: estimator `{estimator}` returned {got} frames for {expected} clouds")]
+    FrameCount {
+        episode: String,
+        estimator: String,
+        got: usize,
+        expected: usize,
+    },
+}

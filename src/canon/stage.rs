@@ -1,0 +1,523 @@
+//! The canon stage: clouds dataset(s) -> canonical dataset (DESIGN.md "Datasets on disk").
+//!
+//! Every input episode (one bag) becomes one part holding its ingest columns plus the canon
+//! columns ([`super::columns`], `schemas/canonical.json`). A part is named by the episode's source
+//! SHA-256 and the *canon config hash*: the SHA-256 of [`canon_descriptor`], a TOML text holding
+//! what determines the canonical rows: the `[canon]` section, the resolved estimator and its
+//! thresholds, the weights' SHA-256, and the input dataset's config hash (so a changed ingest
+//! config or checkpoint recomputes, an edit of `[train]` does not). That text is the
+//! provenance `canopy.config` of every file and `meta/canopy.json`; `meta/canon.json` adds the
+//! pipeline text as given, the inputs and the flag counts. Parts already on disk are skipped;
+//! then `finalize` numbers the episodes by source path and writes the dataset.
+
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+
+use arrow::array::{ArrayRef, RecordBatch, UInt8Array};
+use arrow::datatypes::{DataType, Float32Type, Schema, UInt16Type};
+use parquet::arrow::ProjectionMask;
+use serde::Serialize;
+
+use super::columns::{COL_FLAGS, canon_feature_names, canonical_schema, is_canon_column};
+use super::episode::{EpisodeInput, EpisodeOptions, canonicalize_episode};
+use super::error::CanonError;
+use super::estimator::{FrameEstimator, flags};
+use super::pca::{DEFAULT_MIN_RELATIVE_GAP, DEFAULT_MIN_SKEWNESS};
+use super::planar::DEFAULT_MIN_HORIZONTAL;
+use super::select::estimator_for;
+use crate::config::{CanonConfig, Group};
+use crate::dataset::atomic::write_atomic;
+use crate::dataset::frames::{column, flat_values, nested};
+use crate::dataset::schema::{COL_ACTION, COL_POINTS, COL_STATE, STATE_DIM};
+use crate::dataset::{
+    ActionKind, Dataset, DatasetError, FinalizeOptions, FinalizeSummary, PartKey, PartSelection,
+    Provenance, SourceInfo, finalize, part_exists, write_part,
+};
+
+/// The stage name written into every file's metadata.
+pub const STAGE: &str = "canon";
+/// `meta/canon.json`, relative to the dataset root.
+pub const CANON_META_PATH: &str = "meta/canon.json";
+/// Version of the canon outputs' definition (bumped when the computation changes).
+pub const CANON_FORMAT: u32 = 1;
+
+/// Options besides the config.
+pub struct CanonOptions<'a> {
+    /// An estimator built by the caller (e.g. `vn` with its weights); `None`: [`estimator_for`].
+    pub estimator: Option<&'a dyn FrameEstimator>,
+    /// SHA-256 of the estimator's weights (hashed into the config hash); `None` for none.
+    pub weights_sha256: Option<String>,
+    /// Clouds per estimator call.
+    pub batch_frames: usize,
+    /// Worker threads per episode.
+    pub threads: usize,
+}
+
+impl Default for CanonOptions<'_> {
+    fn default() -> Self {
+        CanonOptions {
+            estimator: None,
+            weights_sha256: None,
+            batch_frames: 256,
+            threads: std::thread::available_parallelism().map_or(1, |n| n.get()),
+        }
+    }
+}
+
+/// What the caller hears while the stage runs (a CLI draws progress bars from it).
+#[derive(Debug, Clone, PartialEq)]
+pub enum CanonEvent<'a> {
+    /// Before the first episode: the inputs' totals.
+    Planned { episodes: usize, frames: u64 },
+    /// One episode done (computed, or skipped because its part exists).
+    Episode {
+        source: &'a SourceInfo,
+        frames: u64,
+        degenerate: u64,
+        skipped: bool,
+    },
+    /// Every part is on disk; the dataset files are being written.
+    Finalizing,
+}
+
+/// What the stage did.
+#[derive(Debug, Clone, PartialEq)]
+pub struct CanonSummary {
+    /// The resolved estimator's name (e.g. `pca`, `pca-xy`).
+    pub estimator: String,
+    pub group: Group,
+    /// The canon config hash (the SHA-256 of [`canon_descriptor`]).
+    pub config_hash: String,
+    pub episodes: usize,
+    /// Episodes computed in this run.
+    pub computed: usize,
+    /// Episodes whose part was already on disk.
+    pub skipped: usize,
+    pub frames: u64,
+    /// Frames flagged [`flags::DEGENERATE`] (all episodes, skipped ones included).
+    pub degenerate_frames: u64,
+    pub finalize: FinalizeSummary,
+}
+
+/// One input dataset, checked.
+struct Input {
+    path: PathBuf,
+    ds: Dataset,
+    config_hash: String,
+    n_points: usize,
+    action: ActionKind,
+}
+
+#[derive(Serialize)]
+struct Descriptor<'a> {
+    canon: &'a CanonConfig,
+    resolved: Resolved<'a>,
+}
+
+#[derive(Serialize)]
+struct Resolved<'a> {
+    canon_format: u32,
+    estimator: &'a str,
+    weights_sha256: &'a str,
+    input_config_hash: &'a str,
+    pca_min_relative_gap: f64,
+    pca_min_skewness: f64,
+    so2_min_horizontal: f64,
+}
+
+/// The canon config text: what determines the canonical rows of an input episode.
+pub fn canon_descriptor(
+    cfg: &CanonConfig,
+    estimator: &str,
+    weights_sha256: Option<&str>,
+    input_config_hash: &str,
+) -> Result<String, CanonError> {
+    let d = Descriptor {
+        canon: cfg,
+        resolved: Resolved {
+            canon_format: CANON_FORMAT,
+            estimator,
+            weights_sha256: weights_sha256.unwrap_or(""),
+            input_config_hash,
+            pca_min_relative_gap: DEFAULT_MIN_RELATIVE_GAP,
+            pca_min_skewness: DEFAULT_MIN_SKEWNESS,
+            so2_min_horizontal: DEFAULT_MIN_HORIZONTAL,
+        },
+    };
+    let body = toml::to_string(&d).map_err(|e| CanonError::Estimator {
+        key: "canon",
+        message: format!("cannot write the canon config text: {e}"),
+    })?;
+    Ok(format!(
+        "# canopy canon stage: the settings that determine the canonical rows.\n\
+         # Its SHA-256 is the config hash in every part's name.\n{body}"
+    ))
+}
+
+/// `meta/canon.json`.
+#[derive(Debug, Clone, PartialEq, Serialize, serde::Deserialize)]
+pub struct CanonMeta {
+    pub stage: String,
+    pub estimator: String,
+    pub group: Group,
+    pub knn: usize,
+    pub weights_sha256: Option<String>,
+    pub config_hash: String,
+    pub inputs: Vec<CanonInputMeta>,
+    pub episodes: usize,
+    pub frames: u64,
+    pub degenerate_frames: u64,
+    /// The pipeline text the stage was run with, as given.
+    pub pipeline: String,
+}
+
+/// One input dataset in `meta/canon.json`.
+#[derive(Debug, Clone, PartialEq, Serialize, serde::Deserialize)]
+pub struct CanonInputMeta {
+    pub path: String,
+    pub config_hash: String,
+}
+
+fn input_err(path: &Path, reason: impl Into<String>) -> CanonError {
+    CanonError::Input {
+        path: path.to_path_buf(),
+        reason: reason.into(),
+    }
+}
+
+/// N of `fixed_size_list<fixed_size_list<float32, 3>, N>`, or the list length of a vector column.
+fn list_len(schema: &Schema, name: &str, path: &Path) -> Result<usize, CanonError> {
+    let f = schema
+        .field_with_name(name)
+        .map_err(|_| input_err(path, format!("no column `{name}`")))?;
+    match f.data_type() {
+        DataType::FixedSizeList(_, n) => {
+            usize::try_from(*n).map_err(|_| input_err(path, format!("`{name}`: list size {n}")))
+        }
+        other => Err(input_err(path, format!("`{name}` has type {other}"))),
+    }
+}
+
+fn open_input(path: &Path) -> Result<Input, CanonError> {
+    let ds = Dataset::open(path)?;
+    let meta = ds
+        .canopy()
+        .ok_or_else(|| input_err(path, "no meta/canopy.json: not a canopy clouds dataset"))?;
+    if meta.stage != "ingest" {
+        return Err(input_err(
+            path,
+            format!(
+                "made by stage `{}`; canon takes ingest datasets",
+                meta.stage
+            ),
+        ));
+    }
+    let config_hash = meta.config_hash.clone();
+    let schema = ds.schema()?;
+    if let Some(f) = schema.fields().iter().find(|f| is_canon_column(f.name())) {
+        return Err(input_err(
+            path,
+            format!("already has canon column `{}`", f.name()),
+        ));
+    }
+    let n_points = list_len(&schema, COL_POINTS, path)?;
+    let action = match list_len(&schema, COL_ACTION, path)? {
+        10 => ActionKind::Absolute,
+        7 => ActionKind::Relative,
+        a => return Err(input_err(path, format!("action length {a} (10 or 7)"))),
+    };
+    if list_len(&schema, COL_STATE, path)? != STATE_DIM {
+        return Err(input_err(path, format!("state length is not {STATE_DIM}")));
+    }
+    Ok(Input {
+        path: path.to_path_buf(),
+        ds,
+        config_hash,
+        n_points,
+        action,
+    })
+}
+
+/// Canonicalizes one clouds dataset into `out` (see [`canonicalize_datasets`]).
+pub fn canonicalize_dataset(
+    input: &Path,
+    out: &Path,
+    cfg: &CanonConfig,
+    config_text: &str,
+    opts: &CanonOptions<'_>,
+    progress: &mut dyn FnMut(CanonEvent<'_>),
+) -> Result<CanonSummary, CanonError> {
+    canonicalize_datasets(&[input], out, cfg, config_text, opts, progress)
+}
+
+/// Canonicalizes clouds datasets (made with one ingest config) into the canonical dataset `out`:
+/// parts for every episode not already done, then finalize over exactly these inputs' parts.
+pub fn canonicalize_datasets(
+    inputs: &[&Path],
+    out: &Path,
+    cfg: &CanonConfig,
+    config_text: &str,
+    opts: &CanonOptions<'_>,
+    progress: &mut dyn FnMut(CanonEvent<'_>),
+) -> Result<CanonSummary, CanonError> {
+    let first_path = inputs
+        .first()
+        .ok_or_else(|| input_err(out, "no input datasets"))?;
+    let datasets = inputs
+        .iter()
+        .map(|p| open_input(p))
+        .collect::<Result<Vec<_>, _>>()?;
+    let first = datasets
+        .first()
+        .ok_or_else(|| input_err(first_path, "no input datasets"))?;
+    for d in &datasets {
+        if d.config_hash != first.config_hash {
+            return Err(input_err(
+                &d.path,
+                format!(
+                    "ingest config {} differs from that of {} ({}): canonicalize them separately",
+                    d.config_hash,
+                    first.path.display(),
+                    first.config_hash
+                ),
+            ));
+        }
+    }
+    let q = cfg.knn;
+    if q == 0 || q > first.n_points || first.n_points > super::knn::MAX_POINTS {
+        return Err(CanonError::Estimator {
+            key: "canon.knn",
+            message: format!(
+                "{q} neighbours of {}-point clouds (1..=N, N <= {})",
+                first.n_points,
+                super::knn::MAX_POINTS
+            ),
+        });
+    }
+
+    let built;
+    let estimator: &dyn FrameEstimator = match opts.estimator {
+        Some(e) => e,
+        None => {
+            built = estimator_for(cfg)?;
+            built.as_ref()
+        }
+    };
+    let descriptor = canon_descriptor(
+        cfg,
+        estimator.name(),
+        opts.weights_sha256.as_deref(),
+        &first.config_hash,
+    )?;
+    let prov = Provenance::new(STAGE, descriptor);
+    let config_hash = prov.config_hash();
+
+    let total_frames: u64 = datasets.iter().map(|d| d.ds.info().total_frames).sum();
+    let total_episodes: usize = datasets.iter().map(|d| d.ds.episodes().len()).sum();
+    progress(CanonEvent::Planned {
+        episodes: total_episodes,
+        frames: total_frames,
+    });
+
+    let ep_opts = EpisodeOptions {
+        knn: q,
+        batch_frames: opts.batch_frames.max(1),
+        threads: opts.threads.max(1),
+    };
+    let mut keys = Vec::with_capacity(total_episodes);
+    let (mut computed, mut skipped, mut degenerate) = (0usize, 0usize, 0u64);
+    for d in &datasets {
+        for (i, ep) in d.ds.episodes().iter().enumerate() {
+            let key = PartKey::of(&ep.source, &prov)?;
+            let (deg, was_skipped) = if part_exists(out, &key)? {
+                (count_degenerate(&key.path(out))?, true)
+            } else {
+                let batch = d.ds.read_episode(i)?;
+                let task = ep.tasks.first().map(String::as_str).unwrap_or_default();
+                let (canon, deg) = canon_batch(estimator, d, &ep.source, &batch, &ep_opts, q)?;
+                write_part(out, &prov, task, &ep.source, &canon)?;
+                (deg, false)
+            };
+            if was_skipped {
+                skipped += 1;
+            } else {
+                computed += 1;
+            }
+            degenerate += deg;
+            progress(CanonEvent::Episode {
+                source: &ep.source,
+                frames: ep.length,
+                degenerate: deg,
+                skipped: was_skipped,
+            });
+            keys.push(key);
+        }
+    }
+
+    progress(CanonEvent::Finalizing);
+    let info = first.ds.info();
+    let mut fo = FinalizeOptions::new(prov.clone(), info.fps);
+    fo.robot_type = info.robot_type.clone();
+    fo.chunks_size = info.chunks_size;
+    fo.data_files_size_in_mb = info.data_files_size_in_mb;
+    fo.video_files_size_in_mb = info.video_files_size_in_mb;
+    for (name, f) in info.features.0.iter() {
+        if let Some(v) = f.names.as_array() {
+            let names: Option<Vec<String>> =
+                v.iter().map(|s| s.as_str().map(str::to_string)).collect();
+            if let Some(names) = names {
+                fo.names.insert(name.clone(), names);
+            }
+        }
+    }
+    fo.names.extend(canon_feature_names(first.action.names()));
+    fo.parts = PartSelection::Only(keys);
+    let fin = finalize(out, &fo)?;
+
+    let meta = CanonMeta {
+        stage: STAGE.to_string(),
+        estimator: estimator.name().to_string(),
+        group: cfg.group,
+        knn: q,
+        weights_sha256: opts.weights_sha256.clone(),
+        config_hash: config_hash.clone(),
+        inputs: datasets
+            .iter()
+            .map(|d| CanonInputMeta {
+                path: d.path.to_string_lossy().into_owned(),
+                config_hash: d.config_hash.clone(),
+            })
+            .collect(),
+        episodes: total_episodes,
+        frames: fin.frames,
+        degenerate_frames: degenerate,
+        pipeline: config_text.to_string(),
+    };
+    let meta_path = out.join(CANON_META_PATH);
+    let text =
+        serde_json::to_string_pretty(&meta).map_err(|e| DatasetError::json(&meta_path, e))?;
+    write_atomic(&meta_path, text.as_bytes())?;
+
+    Ok(CanonSummary {
+        estimator: estimator.name().to_string(),
+        group: cfg.group,
+        config_hash,
+        episodes: total_episodes,
+        computed,
+        skipped,
+        frames: fin.frames,
+        degenerate_frames: degenerate,
+        finalize: fin,
+    })
+}
+
+/// Reads `meta/canon.json` of a canonical dataset.
+pub fn read_canon_meta(root: &Path) -> Result<CanonMeta, CanonError> {
+    let p = root.join(CANON_META_PATH);
+    let text = std::fs::read_to_string(&p).map_err(|e| DatasetError::io(&p, e))?;
+    Ok(serde_json::from_str(&text).map_err(|e| DatasetError::json(&p, e))?)
+}
+
+/// One episode's batch with the canon columns appended; and its count of degenerate frames.
+fn canon_batch(
+    estimator: &dyn FrameEstimator,
+    d: &Input,
+    source: &SourceInfo,
+    batch: &RecordBatch,
+    opts: &EpisodeOptions,
+    q: usize,
+) -> Result<(RecordBatch, u64), CanonError> {
+    let ctx = source.path.as_str();
+    let n = d.n_points;
+    let a = d.action.dim();
+    let points =
+        flat_values::<Float32Type>(column(batch, COL_POINTS, ctx)?, COL_POINTS, &[n, 3], ctx)?;
+    let state =
+        flat_values::<Float32Type>(column(batch, COL_STATE, ctx)?, COL_STATE, &[STATE_DIM], ctx)?;
+    let actions =
+        flat_values::<Float32Type>(column(batch, COL_ACTION, ctx)?, COL_ACTION, &[a], ctx)?;
+    let input = EpisodeInput {
+        name: ctx,
+        n_points: n,
+        action: d.action,
+        points,
+        state,
+        actions,
+    };
+    let o = canonicalize_episode(estimator, &input, opts)?;
+    let degenerate = o
+        .flags
+        .iter()
+        .filter(|f| **f & flags::DEGENERATE != 0)
+        .count() as u64;
+    let schema = canonical_schema(&batch.schema(), n, a, q)?;
+    let mut columns: Vec<ArrayRef> = batch.columns().to_vec();
+    columns.push(nested::<Float32Type>(o.rotation, &[9])?);
+    columns.push(nested::<Float32Type>(o.translation, &[3])?);
+    columns.push(nested::<Float32Type>(o.points, &[n, 3])?);
+    columns.push(nested::<Float32Type>(o.state, &[STATE_DIM])?);
+    columns.push(nested::<Float32Type>(o.action, &[a])?);
+    columns.push(nested::<UInt16Type>(o.neighbors, &[n, q])?);
+    columns.push(Arc::new(UInt8Array::from(o.flags)));
+    let out = RecordBatch::try_new(schema, columns).map_err(|e| DatasetError::arrow(ctx, e))?;
+    Ok((out, degenerate))
+}
+
+/// Degenerate frames of a part on disk (reads only `canonical.flags`).
+fn count_degenerate(path: &Path) -> Result<u64, CanonError> {
+    let b = crate::dataset::pq::open(path)?;
+    // By root index: `ProjectionMask::columns` splits names at '.', which column names here have.
+    let root = b
+        .schema()
+        .index_of(COL_FLAGS)
+        .map_err(|_| DatasetError::column(path.display().to_string(), COL_FLAGS, "missing"))?;
+    let mask = ProjectionMask::roots(b.parquet_schema(), [root]);
+    let reader = b
+        .with_projection(mask)
+        .build()
+        .map_err(|e| DatasetError::parquet(path, e))?;
+    let mut count = 0u64;
+    for batch in reader {
+        let batch = batch.map_err(|e| DatasetError::arrow(path.display().to_string(), e))?;
+        let ctx = path.display().to_string();
+        let f = flat_values::<arrow::datatypes::UInt8Type>(
+            column(&batch, COL_FLAGS, &ctx)?,
+            COL_FLAGS,
+            &[],
+            &ctx,
+        )?;
+        count += f.iter().filter(|v| **v & flags::DEGENERATE != 0).count() as u64;
+    }
+    Ok(count)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn descriptor_is_toml_with_the_resolved_settings() {
+        let cfg = CanonConfig::default();
+        let text = canon_descriptor(&cfg, "pca", None, "abc123").unwrap();
+        let v: toml::Value = toml::from_str(&text).unwrap();
+        assert_eq!(v["canon"]["estimator"].as_str(), Some("pca"));
+        assert_eq!(v["canon"]["group"].as_str(), Some("so3"));
+        assert_eq!(v["canon"]["knn"].as_integer(), Some(10));
+        assert_eq!(v["resolved"]["estimator"].as_str(), Some("pca"));
+        assert_eq!(v["resolved"]["weights_sha256"].as_str(), Some(""));
+        assert_eq!(v["resolved"]["input_config_hash"].as_str(), Some("abc123"));
+        assert_eq!(
+            v["resolved"]["canon_format"].as_integer(),
+            Some(i64::from(CANON_FORMAT))
+        );
+        // Anything that changes the rows changes the text (and so the config hash).
+        let w = canon_descriptor(&cfg, "pca", Some("ff00"), "abc123").unwrap();
+        let i = canon_descriptor(&cfg, "pca", None, "abc124").unwrap();
+        let g = CanonConfig {
+            group: Group::So2,
+            ..cfg.clone()
+        };
+        let g = canon_descriptor(&g, "pca-xy", None, "abc123").unwrap();
+        assert!(text != w && text != i && text != g && w != i);
+    }
+}

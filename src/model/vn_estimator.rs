@@ -1,0 +1,243 @@
+//! The `vn` frame estimator of the canon stage: the paper's Vector Neuron rotation estimator
+//! (frozen seeded weights or a trainer checkpoint) behind [`FrameEstimator`].
+//!
+//! Per cloud: mean and decentred points in f64; kNN of the cloud (`canon::knn`: the point
+//! itself included, ordered by (f64 distance, index); distances do not depend on the
+//! decentring), k + 1 deep to see near-ties; one batched forward pass for the two vectors;
+//! Gram–Schmidt and flags on the host in f64 ([`super::vn_frame`]).
+//!
+//! Precision: the forward pass runs in f64 by default. The global feature is a mean over the
+//! points of equivariant vectors that largely cancel (the decentred cloud's linear part
+//! averages to zero; a seeded network's r1, r2 are ~1e-4 of the cloud's size), so an f32 pass
+//! adds a relative error of ~1e-5..1e-3. Measured on 1,024 random rigid motions of f32 clouds:
+//! |R(Qx+b) - Q R(x)| median 3.6e-5 with an f32 pass, 5.5e-6 with an f64 pass (what remains
+//! is the f32 rounding of the clouds themselves). [`Precision::F32`] is there for speed.
+//!
+//! (Provisional home: this belongs in `canon::vn`; it lives here until `canon/mod.rs` declares
+//! that module.)
+
+use std::path::Path;
+
+use burn::tensor::{DType, Device};
+
+use crate::canon::knn::{KnnError, dist2, knn};
+use crate::canon::{CanonicalFrame, EstimateError, FrameEstimator};
+use crate::geometry::Vec3;
+
+use super::tensors::{neighbors_tensor, points_tensor_f64, read_f64};
+use super::vn_frame::{VnOutput, frame_of};
+use super::weights::{load_file, weights_sha256};
+use super::{ModelError, VnEstimator, VnEstimatorConfig};
+
+/// Clouds per forward pass. On the CPU small batches are fastest (the first layer's
+/// activations, `B * N * k * 3 * hidden` floats = 2.9 MB per 256-point cloud in f64, stay in
+/// cache); measured: batch 1-8 within 15 %, batch 64 ~35 % slower.
+pub const DEFAULT_MAX_BATCH: usize = 4;
+
+/// Float type of the forward pass.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Precision {
+    F32,
+    F64,
+}
+
+impl Precision {
+    pub fn dtype(self) -> DType {
+        match self {
+            Precision::F32 => DType::F32,
+            Precision::F64 => DType::F64,
+        }
+    }
+}
+
+/// The `vn` estimator on one device (the flex CPU backend by default).
+pub struct VnFrameEstimator {
+    model: VnEstimator,
+    device: Device,
+    dtype: DType,
+    sha256: String,
+    max_batch: usize,
+}
+
+impl VnFrameEstimator {
+    /// Wraps `model`, whose tensors live on `device`; the forward pass runs in the dtype of the
+    /// model's parameters.
+    pub fn new(model: VnEstimator, device: Device) -> Result<Self, ModelError> {
+        let sha256 = weights_sha256(&model)?;
+        let dtype = model.encoder.conv_in.lin.weight.val().dtype();
+        Ok(Self {
+            model,
+            device,
+            dtype,
+            sha256,
+            max_batch: DEFAULT_MAX_BATCH,
+        })
+    }
+
+    /// The seeded random ("frozen") estimator on the flex CPU backend.
+    pub fn seeded(
+        config: VnEstimatorConfig,
+        seed: u64,
+        precision: Precision,
+    ) -> Result<Self, ModelError> {
+        let device = Device::flex();
+        let model = config.init_with_dtype(&device, seed, precision.dtype())?;
+        Self::new(model, device)
+    }
+
+    /// The estimator with the weights of a burnpack file (a trainer checkpoint's estimator
+    /// record) on the flex CPU backend.
+    pub fn from_file(
+        config: VnEstimatorConfig,
+        path: &Path,
+        precision: Precision,
+    ) -> Result<Self, ModelError> {
+        let device = Device::flex();
+        let model = load_file(config.init_with_dtype(&device, 0, precision.dtype())?, path)?;
+        Self::new(model, device)
+    }
+
+    /// Clouds per forward pass (at least 1).
+    pub fn with_max_batch(mut self, max_batch: usize) -> Self {
+        self.max_batch = max_batch.max(1);
+        self
+    }
+
+    /// Hex SHA-256 of the weights (`model::weights::weights_sha256`).
+    pub fn weights_sha256(&self) -> &str {
+        &self.sha256
+    }
+
+    pub fn model(&self) -> &VnEstimator {
+        &self.model
+    }
+
+    pub fn config(&self) -> VnEstimatorConfig {
+        self.model.config()
+    }
+
+    /// Means, network vectors and kNN gaps of a batch of clouds (any sizes; runs of equally
+    /// sized clouds share a forward pass).
+    pub fn outputs(&self, clouds: &[&[[f32; 3]]]) -> Result<Vec<VnOutput>, EstimateError> {
+        let mut out = Vec::with_capacity(clouds.len());
+        let mut start = 0;
+        while let Some(first) = clouds.get(start) {
+            let n = first.len();
+            let mut end = start + 1;
+            while end - start < self.max_batch && clouds.get(end).is_some_and(|c| c.len() == n) {
+                end += 1;
+            }
+            out.extend(self.run(&clouds[start..end])?);
+            start = end;
+        }
+        Ok(out)
+    }
+
+    /// One forward pass over equally sized clouds.
+    fn run(&self, clouds: &[&[[f32; 3]]]) -> Result<Vec<VnOutput>, EstimateError> {
+        let k = self.model.k;
+        let mut means = Vec::with_capacity(clouds.len());
+        let mut decentred = Vec::with_capacity(clouds.len());
+        let mut neighbors = Vec::with_capacity(clouds.len());
+        let mut gaps = Vec::with_capacity(clouds.len());
+        for cloud in clouds {
+            let (mean, d) = decentre(cloud)?;
+            let (nn, gap) = neighbors_and_gap(cloud, k)?;
+            means.push(mean);
+            decentred.push(d);
+            neighbors.push(nn);
+            gaps.push(gap);
+        }
+        let n = decentred.first().map_or(0, Vec::len);
+        let model_err = |e: ModelError| EstimateError::Model(format!("vn: {e}"));
+        let pts: Vec<&[[f64; 3]]> = decentred.iter().map(Vec::as_slice).collect();
+        let nns: Vec<&[u16]> = neighbors.iter().map(Vec::as_slice).collect();
+        let points = points_tensor_f64(&pts, &self.device, self.dtype).map_err(model_err)?;
+        let nbrs = neighbors_tensor(&nns, n, k, &self.device).map_err(model_err)?;
+        let vectors = self.model.vectors(points, nbrs).map_err(model_err)?;
+        let values = read_f64(vectors).map_err(model_err)?;
+        if values.len() != clouds.len() * 6 {
+            return Err(model_err(ModelError::Shape {
+                what: "vn output",
+                expected: format!("[{}, 2, 3]", clouds.len()),
+                got: vec![values.len()],
+            }));
+        }
+        Ok(means
+            .into_iter()
+            .zip(gaps)
+            .zip(values.chunks_exact(6))
+            .map(|((mean, knn_gap), v)| VnOutput {
+                mean,
+                vectors: [[v[0], v[1], v[2]], [v[3], v[4], v[5]]],
+                knn_gap,
+            })
+            .collect())
+    }
+}
+
+/// The f64 mean and the decentred cloud (f64).
+fn decentre(cloud: &[[f32; 3]]) -> Result<(Vec3, Vec<[f64; 3]>), EstimateError> {
+    if cloud.is_empty() {
+        return Err(EstimateError::Empty);
+    }
+    let mut sum = [0f64; 3];
+    for (i, p) in cloud.iter().enumerate() {
+        if !p.iter().all(|v| v.is_finite()) {
+            return Err(EstimateError::NonFinite(i));
+        }
+        for (s, &v) in sum.iter_mut().zip(p) {
+            *s += f64::from(v);
+        }
+    }
+    let n = cloud.len() as f64;
+    let mean = sum.map(|s| s / n);
+    let d = cloud
+        .iter()
+        .map(|p| std::array::from_fn(|a| f64::from(p[a]) - mean[a]))
+        .collect();
+    Ok((mean, d))
+}
+
+/// The k nearest neighbours of every point (`N * k`) and the smallest gap between a point's
+/// (k+1)-th and k-th neighbour distance (infinite when there is no (k+1)-th point).
+fn neighbors_and_gap(cloud: &[[f32; 3]], k: usize) -> Result<(Vec<u16>, f64), EstimateError> {
+    let knn_err = |e: KnnError| match e {
+        KnnError::NonFinite(i) => EstimateError::NonFinite(i),
+        other => EstimateError::Model(format!("vn kNN (k = {k}): {other}")),
+    };
+    if cloud.len() <= k {
+        return Ok((knn(cloud, k).map_err(knn_err)?, f64::INFINITY));
+    }
+    let deep = knn(cloud, k + 1).map_err(knn_err)?;
+    let mut nn = Vec::with_capacity(cloud.len() * k);
+    let mut gap = f64::INFINITY;
+    for (p, row) in cloud.iter().zip(deep.chunks_exact(k + 1)) {
+        let (kth, next) = (row[k - 1], row[k]);
+        let d = |j: u16| {
+            cloud
+                .get(usize::from(j))
+                .map_or(f64::NAN, |b| dist2(p, b).sqrt())
+        };
+        gap = gap.min(d(next) - d(kth));
+        nn.extend_from_slice(&row[..k]);
+    }
+    Ok((nn, gap))
+}
+
+impl FrameEstimator for VnFrameEstimator {
+    fn name(&self) -> &str {
+        "vn"
+    }
+
+    fn estimate(&self, clouds: &[&[[f32; 3]]]) -> Result<Vec<CanonicalFrame>, EstimateError> {
+        Ok(self.outputs(clouds)?.iter().map(frame_of).collect())
+    }
+
+    fn estimate_one(&self, cloud: &[[f32; 3]]) -> Result<CanonicalFrame, EstimateError> {
+        let mut frames = self.estimate(&[cloud])?;
+        frames
+            .pop()
+            .ok_or_else(|| EstimateError::Model("vn: no output for one cloud".into()))
+    }
+}
