@@ -115,6 +115,8 @@ def expected_columns(doc: dict, info: dict, c: Checker):
         params["N"] = feats["observation.points"]["shape"][0]
     if "action" in feats:
         params["A"] = feats["action"]["shape"][0]
+    if "neighbors" in feats:
+        params["Q"] = feats["neighbors"]["shape"][1]
     cols = []
     for col in doc["columns"]:
         if col.get("optional") and col["name"] not in feats:
