@@ -329,14 +329,23 @@ pub fn canonicalize_datasets(
     for d in &datasets {
         for (i, ep) in d.ds.episodes().iter().enumerate() {
             let key = PartKey::of(&ep.source, &prov)?;
-            let (deg, was_skipped) = if part_exists(out, &key)? {
-                (count_degenerate(&key.path(out))?, true)
+            // A part on disk is reused only if it reads back with the canon columns; a part
+            // that does not (truncated by hand, or from an older canon format under the same
+            // hash) is recomputed and atomically replaced rather than trusted.
+            let reused = if part_exists(out, &key)? {
+                count_degenerate(&key.path(out)).ok()
             } else {
-                let batch = d.ds.read_episode(i)?;
-                let task = ep.tasks.first().map(String::as_str).unwrap_or_default();
-                let (canon, deg) = canon_batch(estimator, d, &ep.source, &batch, &ep_opts, q)?;
-                write_part(out, &prov, task, &ep.source, &canon)?;
-                (deg, false)
+                None
+            };
+            let (deg, was_skipped) = match reused {
+                Some(deg) => (deg, true),
+                None => {
+                    let batch = d.ds.read_episode(i)?;
+                    let task = ep.tasks.first().map(String::as_str).unwrap_or_default();
+                    let (canon, deg) = canon_batch(estimator, d, &ep.source, &batch, &ep_opts, q)?;
+                    write_part(out, &prov, task, &ep.source, &canon)?;
+                    (deg, false)
+                }
             };
             if was_skipped {
                 skipped += 1;

@@ -776,7 +776,9 @@ fn bad_clouds_and_configs_are_errors() {
         ..CanonConfig::default()
     });
     match vn {
-        Err(CanonError::Estimator { message, .. }) => assert_eq!(message, "vn: not built yet"),
+        Err(CanonError::Estimator { message, .. }) => {
+            assert_eq!(message, canopy::canon::select::VN_NEEDS_WEIGHTS)
+        }
         Err(e) => panic!("{e}"),
         Ok(_) => panic!("vn built"),
     }

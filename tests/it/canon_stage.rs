@@ -2,6 +2,7 @@
 //! moved by a random rigid G (camera extrinsic in /tf_static and every pose) give the same
 //! canonical points, states, actions and kNN, while the frames T_t become G T_t.
 
+use crate::support::{repo, temp_dir};
 use std::path::{Path, PathBuf};
 
 use arrow::array::{ArrayRef, RecordBatch};
@@ -16,17 +17,6 @@ use canopy::synth::SynthSettings;
 use canopy::synth::set::{Container, SetFormat, SetOptions, write_set};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
-
-fn repo(p: &str) -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join(p)
-}
-
-fn temp_dir(name: &str) -> PathBuf {
-    let d = std::env::temp_dir().join(format!("canopy-it-canon-{name}-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&d);
-    std::fs::create_dir_all(&d).unwrap();
-    d
-}
 
 fn f32s<'a>(b: &'a RecordBatch, name: &str, dims: &[usize]) -> &'a [f32] {
     flat_values::<Float32Type>(column(b, name, "test").unwrap(), name, dims, "test").unwrap()
@@ -87,7 +77,7 @@ fn mat_at(v: &[f32], row: usize) -> Mat3 {
 
 #[test]
 fn moving_the_base_frame_moves_only_the_canonical_frames() {
-    let root = temp_dir("equivariance");
+    let root = temp_dir("canon", "equivariance");
     let mut rng = ChaCha8Rng::seed_from_u64(2024);
     let g = random_se3(&mut rng, 0.5);
     let a = canonical_of(&root, "plain", &Se3::identity());
@@ -195,5 +185,52 @@ fn moving_the_base_frame_moves_only_the_canonical_frames() {
     eprintln!(
         "equivariance: {checked} of {rows} frames checked, worst {worst:?}, {swaps} tie swaps"
     );
+    std::fs::remove_dir_all(&root).unwrap();
+}
+
+/// A canon part that does not read back (truncated, or from an older format under the same hash)
+/// is recomputed on the next run instead of being trusted; intact parts are reused.
+#[test]
+fn a_damaged_part_is_recomputed_not_trusted() {
+    let root = temp_dir("canon", "damaged");
+    let mut pipeline = Pipeline::load(&repo("pipelines/sample.toml")).unwrap();
+    pipeline.ingest.color_topic = None;
+    let clouds = root.join("clouds");
+    let bags = discover_inputs(&[repo("data_samples/bags")]).unwrap();
+    let opts = IngestOptions {
+        jobs: 2,
+        shard: None,
+    };
+    run_ingest(&bags, &pipeline, &clouds, &opts, &NoProgress).unwrap();
+    let canonical = root.join("canonical");
+    let run = || {
+        canonicalize_dataset(
+            &clouds,
+            &canonical,
+            &pipeline.canon,
+            &pipeline.resolved_toml(),
+            &CanonOptions::default(),
+            &mut |_| {},
+        )
+        .unwrap()
+    };
+    let first = run();
+    assert_eq!((first.computed, first.skipped), (4, 0));
+    let mut parts: Vec<PathBuf> = std::fs::read_dir(canonical.join(".parts"))
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .filter(|p| p.extension().is_some_and(|x| x == "parquet"))
+        .collect();
+    parts.sort();
+    assert_eq!(parts.len(), 4);
+    let bytes = std::fs::read(&parts[1]).unwrap();
+    std::fs::write(&parts[1], &bytes[..bytes.len() / 2]).unwrap();
+    let second = run();
+    assert_eq!((second.computed, second.skipped), (1, 3));
+    let ds = Dataset::open(&canonical).unwrap();
+    assert_eq!(ds.episodes().len(), 4);
+    for e in 0..4 {
+        assert!(ds.read_episode(e).unwrap().num_rows() >= 30);
+    }
     std::fs::remove_dir_all(&root).unwrap();
 }

@@ -1,8 +1,9 @@
 //! The ingest stage end to end: real RGB-D frames against Open3D, the synthetic samples against
 //! their known ground truth, re-runs, and broken bags in a batch.
 
+use crate::support::{repo, temp_dir};
 use std::collections::BTreeSet;
-use std::path::{Path, PathBuf};
+use std::path::Path;
 
 use canopy::config::{Control, Pipeline};
 use canopy::dataset::Dataset;
@@ -16,17 +17,6 @@ use canopy::synth::set::{AnyWriter, Container};
 use canopy::synth::{SynthSettings, random_layout, topics};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
-
-fn repo(p: &str) -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join(p)
-}
-
-fn temp_dir(name: &str) -> PathBuf {
-    let d = std::env::temp_dir().join(format!("canopy-it-ingest-{name}-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&d);
-    std::fs::create_dir_all(&d).unwrap();
-    d
-}
 
 fn rgbd_pipeline(depth_scale: f64, color: bool) -> Pipeline {
     let text = format!(
@@ -81,7 +71,7 @@ fn bits(p: [f32; 3]) -> [u32; 3] {
 /// deprojection (tests/python/fps_reference.py): same frame count, same set of 256 points.
 #[test]
 fn real_frames_equal_the_open3d_reference() {
-    let dir = temp_dir("real");
+    let dir = temp_dir("ingest", "real");
     let cases = [
         ("redwood_livingroom1", Container::Sqlite3),
         ("slambook_joinmap_kinect", Container::Mcap),
@@ -142,7 +132,7 @@ fn real_frames_equal_the_open3d_reference() {
 /// in the crop box, and a re-run skips every bag.
 #[test]
 fn sample_bags_convert_and_match_the_script() {
-    let out = temp_dir("samples");
+    let out = temp_dir("ingest", "samples");
     let mut pipeline = Pipeline::load(&repo("pipelines/sample.toml")).unwrap();
     assert_eq!(pipeline.ingest.control, Control::Absolute);
     pipeline.run.inputs = vec![repo("data_samples/bags")];
@@ -243,7 +233,7 @@ fn sample_bags_convert_and_match_the_script() {
 /// One broken bag does not stop the batch: it is reported with its file, the others convert.
 #[test]
 fn a_broken_bag_fails_alone() {
-    let dir = temp_dir("broken");
+    let dir = temp_dir("ingest", "broken");
     let good = repo("data_samples/bags/episode_001.mcap");
     std::fs::copy(&good, dir.join("a_good.mcap")).unwrap();
     let bytes = std::fs::read(&good).unwrap();

@@ -3,6 +3,7 @@
 //! bad episodes / frames are errors naming them, the PNG decodes to the drawn image, and the
 //! summary of datasets built from the sample bags has their counts, stats and flags.
 
+use crate::support::{repo, temp_dir};
 use std::path::{Path, PathBuf};
 use std::sync::{Arc, OnceLock};
 
@@ -22,17 +23,6 @@ use canopy::inspect::{
 };
 use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
-
-fn repo(p: &str) -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join(p)
-}
-
-fn temp_dir(name: &str) -> PathBuf {
-    let d = std::env::temp_dir().join(format!("canopy-it-inspect-{name}-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&d);
-    std::fs::create_dir_all(&d).unwrap();
-    d
-}
 
 /// Removes the shared sample datasets of earlier test runs (a `static` is never dropped, so
 /// each run leaves one behind): those whose process is gone.
@@ -57,7 +47,7 @@ fn sample_datasets() -> &'static (PathBuf, PathBuf) {
     static DS: OnceLock<(PathBuf, PathBuf)> = OnceLock::new();
     DS.get_or_init(|| {
         remove_stale_samples();
-        let root = temp_dir("sample");
+        let root = temp_dir("inspect", "sample");
         let pipeline = Pipeline::load(&repo("pipelines/sample.toml")).unwrap();
         let bags = discover_inputs(&[repo("data_samples/bags")]).unwrap();
         let clouds = root.join("clouds");
@@ -356,7 +346,7 @@ fn episode_png_decodes_to_the_drawn_image() {
     assert!(fig.canonical);
     assert_eq!(fig.color, ColorMode::Stored);
 
-    let dir = temp_dir("png");
+    let dir = temp_dir("inspect", "png");
     let out = dir.join("episode.png");
     write_png_atomic(&fig.image, &out).unwrap();
     let names: Vec<String> = std::fs::read_dir(&dir)
@@ -579,7 +569,7 @@ fn summary_counts_canonical_flags() {
     assert_eq!(c.flagged_per_episode, per_episode);
 
     // A copy with flags 1 (degenerate) on rows 0, 7, 14, ... and 2 (another bit) on row 3.
-    let copy = temp_dir("flags");
+    let copy = temp_dir("inspect", "flags");
     copy_dir(canonical, &copy);
     let ds2 = Dataset::open(&copy).unwrap();
     let file = ds2.data_files().unwrap().remove(0);
@@ -642,7 +632,7 @@ fn summary_counts_canonical_flags() {
 fn binary_draws_and_refuses() {
     let (_, canonical) = sample_datasets();
     let exe = env!("CARGO_BIN_EXE_canopy-inspect");
-    let dir = temp_dir("bin");
+    let dir = temp_dir("inspect", "bin");
     let out = dir.join("e0.png");
     let r = std::process::Command::new(exe)
         .arg(canonical)

@@ -10,6 +10,7 @@ mod geometry;
 mod ingest;
 mod inspect;
 mod msg;
+mod support;
 mod sync;
 mod synth;
 mod vn;

@@ -2,7 +2,8 @@
 //! deprojects onto the scene's surfaces, the demonstration does what it claims, and packed real
 //! frames keep their depth values through big-endian 16UC1.
 
-use std::path::{Path, PathBuf};
+use crate::support::{repo, temp_dir};
+use std::path::Path;
 
 use canopy::bag;
 use canopy::geometry::{mat3_mul_vec, mat3_transpose, norm, vec3_sub};
@@ -16,17 +17,6 @@ use canopy::synth::{SynthSettings, random_layout, topics};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use sha2::{Digest, Sha256};
-
-fn repo(p: &str) -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join(p)
-}
-
-fn temp_dir(name: &str) -> PathBuf {
-    let d = std::env::temp_dir().join(format!("canopy-it-synth-{name}-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&d);
-    std::fs::create_dir_all(&d).unwrap();
-    d
-}
 
 fn tree_hashes(root: &Path) -> Vec<(String, String)> {
     let mut out = Vec::new();
@@ -55,7 +45,7 @@ fn tree_hashes(root: &Path) -> Vec<(String, String)> {
 /// The committed samples are exactly what the generator makes from seed 0 (README command).
 #[test]
 fn committed_samples_regenerate_byte_identical() {
-    let out = temp_dir("regen");
+    let out = temp_dir("synth", "regen");
     let options = SetOptions {
         episodes: 4,
         seed: 0,
@@ -188,7 +178,7 @@ fn demonstration_moves_the_block_to_the_target() {
 #[test]
 fn packed_real_frames_keep_their_depth() {
     let folder = RgbdFolder::load(&repo("data_samples/real/rgbd/slambook_joinmap_kinect")).unwrap();
-    let dir = temp_dir("rgbd");
+    let dir = temp_dir("synth", "rgbd");
     let path = dir.join("slambook");
     let mut writer = AnyWriter::create(&path, Container::Sqlite3, true, false).unwrap();
     let manifest = write_rgbd(writer.sink(), &folder, &PackSettings::default()).unwrap();
@@ -229,7 +219,7 @@ fn packed_real_frames_keep_their_depth() {
 /// A missing or malformed folder is an error naming the file, not a panic.
 #[test]
 fn bad_rgbd_folder_is_a_clear_error() {
-    let dir = temp_dir("badrgbd");
+    let dir = temp_dir("synth", "badrgbd");
     let err = RgbdFolder::load(&dir).unwrap_err().to_string();
     assert!(err.contains("intrinsics.json"), "{err}");
     std::fs::write(dir.join("intrinsics.json"), "{\"width\": 3}").unwrap();
