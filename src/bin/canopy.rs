@@ -50,7 +50,7 @@ fn real_main() -> anyhow::Result<ExitCode> {
                 .with_context(|| format!("loading {}", pipeline.display()))?;
             let mut failed = Vec::new();
             for stage in cli::stages::ORDER {
-                match cli::stages::run_stage(stage, &pipeline, &config, quiet) {
+                match cli::stages::run_stage(stage, &config, quiet) {
                     Ok(cli::stages::Outcome::Done) => {}
                     Ok(cli::stages::Outcome::NotImplemented) => {
                         println!("{}", cli::stages::not_implemented_line(stage));

@@ -1,8 +1,6 @@
 //! The stages in pipeline order. Each stage binary and `canopy run` call the same function, so
 //! the two paths cannot drift apart.
 
-use std::path::Path;
-
 use canopy::config::Pipeline;
 
 /// What a stage did.
@@ -36,13 +34,8 @@ pub fn default_jobs() -> usize {
     std::thread::available_parallelism().map_or(1, |n| n.get())
 }
 
-/// Runs one stage of `pipeline` (loaded from `pipeline_path`) as `canopy run` does.
-pub fn run_stage(
-    stage: &str,
-    _pipeline_path: &Path,
-    pipeline: &Pipeline,
-    quiet: bool,
-) -> anyhow::Result<Outcome> {
+/// Runs one stage of `pipeline` as `canopy run` does.
+pub fn run_stage(stage: &str, pipeline: &Pipeline, quiet: bool) -> anyhow::Result<Outcome> {
     match stage {
         "ingest" => {
             let args = super::ingest::IngestArgs {

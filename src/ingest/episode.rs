@@ -13,7 +13,9 @@ use crate::cloud::{
 use crate::config::{Control, Extrinsics, IngestConfig, TooFewPoints};
 use crate::dataset::FrameRecord;
 use crate::geometry::{Quat, Se3};
-use crate::sync::{DropCounts, Miss, SyncParams, Track, assign_ticks, pose_at};
+use crate::sync::{
+    DropCounts, REASON_LAST_FRAME, SyncParams, Track, assign_ticks, miss_reason, pose_at,
+};
 
 /// What one bag gave.
 #[derive(Debug, Clone)]
@@ -26,13 +28,6 @@ pub struct IngestedEpisode {
     /// Depth frames no tick chose (camera faster than `rate_hz`).
     pub superseded_frames: u64,
     pub drops: DropCounts,
-}
-
-fn miss_reason(what: &str, miss: Miss, max_age_ms: f64) -> String {
-    match miss {
-        Miss::NoSample => format!("no {what}"),
-        Miss::Stale { .. } => format!("stale {what} (> {max_age_ms} ms)"),
-    }
 }
 
 fn extrinsic_of(pose: &Se3) -> Result<Extrinsic, crate::cloud::CloudError> {
@@ -133,14 +128,14 @@ pub fn ingest_bag(
         let pose = match pose_at(&poses, t, &params) {
             Ok(p) => p,
             Err(m) => {
-                drops.add(&miss_reason("ee pose", m, cfg.max_age_ms));
+                drops.add(&miss_reason("ee pose", &m, params.max_age_ns));
                 continue;
             }
         };
         let width = match gripper.as_of(t, params.max_age_ns) {
             Ok(w) => w,
             Err(m) => {
-                drops.add(&miss_reason("gripper", m, cfg.max_age_ms));
+                drops.add(&miss_reason("gripper", &m, params.max_age_ns));
                 continue;
             }
         };
@@ -148,7 +143,7 @@ pub fn ingest_bag(
             match pose_at(&actions, t, &params) {
                 Ok(a) => Some(a),
                 Err(m) => {
-                    drops.add(&miss_reason("action", m, cfg.max_age_ms));
+                    drops.add(&miss_reason("action", &m, params.max_age_ns));
                     continue;
                 }
             }
@@ -159,7 +154,7 @@ pub fn ingest_bag(
             match colors.as_of(t, params.max_age_ns) {
                 Ok(c) => Some(c),
                 Err(m) => {
-                    drops.add(&miss_reason("colour image", m, cfg.max_age_ms));
+                    drops.add(&miss_reason("colour image", &m, params.max_age_ns));
                     continue;
                 }
             }
@@ -239,7 +234,7 @@ pub fn ingest_bag(
             },
             None if i + 1 < n => kept[i + 1].1,
             None => {
-                drops.add("last frame (no next state)");
+                drops.add(REASON_LAST_FRAME);
                 continue;
             }
         };

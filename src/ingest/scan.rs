@@ -63,15 +63,15 @@ fn pose_of(position: [f64; 3], orientation: [f64; 4], at: &At) -> Result<Se3, In
     if position.iter().any(|v| !v.is_finite()) {
         return Err(at.value(format!("non-finite position {position:?}")));
     }
-    let q = Quat::from_array_xyzw(orientation)
-        .normalized()
-        .map_err(|e| at.value(format!("orientation {orientation:?}: {e}")))?;
     let n = Quat::from_array_xyzw(orientation).norm();
-    if (n - 1.0).abs() > 1e-3 {
+    if !n.is_finite() || (n - 1.0).abs() > 1e-3 {
         return Err(at.value(format!(
             "orientation {orientation:?} is not a unit quaternion (|q| = {n})"
         )));
     }
+    let q = Quat::from_array_xyzw(orientation)
+        .normalized()
+        .map_err(|e| at.value(format!("orientation {orientation:?}: {e}")))?;
     Ok(Se3::from_quat_translation(&q, position))
 }
 

@@ -8,6 +8,7 @@ use sha2::{Digest, Sha256};
 
 use super::SynthError;
 use crate::bag::BagWriter;
+use crate::dataset::provenance::hex;
 use crate::msg::RosMessage;
 
 /// Per-topic record of what was written.
@@ -111,8 +112,4 @@ impl<'s> Recorder<'s> {
                 .collect(),
         }
     }
-}
-
-pub(crate) fn hex(bytes: &[u8]) -> String {
-    bytes.iter().map(|b| format!("{b:02x}")).collect()
 }

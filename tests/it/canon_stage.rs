@@ -2,17 +2,15 @@
 //! moved by a random rigid G (camera extrinsic in /tf_static and every pose) give the same
 //! canonical points, states, actions and kNN, while the frames T_t become G T_t.
 
-use crate::support::{repo, temp_dir};
+use crate::support::{canonicalize, ingest, repo, temp_dir};
 use std::path::{Path, PathBuf};
 
 use arrow::array::{ArrayRef, RecordBatch};
 use arrow::datatypes::{Float32Type, UInt8Type, UInt16Type};
-use canopy::canon::stage::{CanonOptions, canonicalize_dataset};
 use canopy::config::Pipeline;
 use canopy::dataset::Dataset;
 use canopy::dataset::frames::{column, flat_values};
 use canopy::geometry::{Mat3, Quat, Se3, mat3_mul, mat3_mul_vec, sample::random_se3, vec3_add};
-use canopy::ingest::{IngestOptions, NoProgress, discover_inputs, run_ingest};
 use canopy::synth::SynthSettings;
 use canopy::synth::set::{Container, SetFormat, SetOptions, write_set};
 use rand::SeedableRng;
@@ -44,29 +42,9 @@ fn canonical_of(root: &Path, name: &str, g: &Se3) -> RecordBatch {
     pipeline.ingest.crop_min = [-50.0; 3];
     pipeline.ingest.crop_max = [50.0; 3];
     let clouds = root.join(format!("{name}-clouds"));
-    let found = discover_inputs(&[bags]).unwrap();
-    let s = run_ingest(
-        &found,
-        &pipeline,
-        &clouds,
-        &IngestOptions {
-            jobs: 1,
-            shard: None,
-        },
-        &NoProgress,
-    )
-    .unwrap();
-    assert_eq!(s.failed(), 0, "{:?}", s.outcomes);
+    ingest(&[bags], &pipeline, &clouds);
     let canonical = root.join(format!("{name}-canonical"));
-    canonicalize_dataset(
-        &clouds,
-        &canonical,
-        &pipeline.canon,
-        &pipeline.resolved_toml(),
-        &CanonOptions::default(),
-        &mut |_| {},
-    )
-    .unwrap();
+    canonicalize(&clouds, &canonical, &pipeline);
     let ds = Dataset::open(&canonical).unwrap();
     ds.read_episode(0).unwrap()
 }
@@ -196,24 +174,9 @@ fn a_damaged_part_is_recomputed_not_trusted() {
     let mut pipeline = Pipeline::load(&repo("pipelines/sample.toml")).unwrap();
     pipeline.ingest.color_topic = None;
     let clouds = root.join("clouds");
-    let bags = discover_inputs(&[repo("data_samples/bags")]).unwrap();
-    let opts = IngestOptions {
-        jobs: 2,
-        shard: None,
-    };
-    run_ingest(&bags, &pipeline, &clouds, &opts, &NoProgress).unwrap();
+    ingest(&[repo("data_samples/bags")], &pipeline, &clouds);
     let canonical = root.join("canonical");
-    let run = || {
-        canonicalize_dataset(
-            &clouds,
-            &canonical,
-            &pipeline.canon,
-            &pipeline.resolved_toml(),
-            &CanonOptions::default(),
-            &mut |_| {},
-        )
-        .unwrap()
-    };
+    let run = || canonicalize(&clouds, &canonical, &pipeline);
     let first = run();
     assert_eq!((first.computed, first.skipped), (4, 0));
     let mut parts: Vec<PathBuf> = std::fs::read_dir(canonical.join(".parts"))

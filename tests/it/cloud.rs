@@ -1,6 +1,6 @@
 //! Integration tests: cloud (deprojection, crop, exact FPS, pad policy, Open3D reference).
 
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 
 use canopy::cloud::{
     CameraPoints, CloudError, CropBox, Deprojector, Depth, DepthRange, Extrinsic, FpsConfig,
@@ -608,72 +608,13 @@ fn extrinsic_and_crop_errors() {
 // ---------------------------------------------------------------------------------------------
 // Real frames vs the Open3D reference (tests/python/fps_reference.py)
 
-fn repo() -> PathBuf {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
-}
-
-/// 16-bit greyscale PNG -> row-major u16 (PNG samples are big-endian).
-fn read_png16(path: &Path) -> (u32, u32, Vec<u16>) {
-    let file = std::io::BufReader::new(std::fs::File::open(path).unwrap());
-    let mut reader = png::Decoder::new(file).read_info().unwrap();
-    let mut buf = vec![0u8; reader.output_buffer_size().unwrap()];
-    let info = reader.next_frame(&mut buf).unwrap();
-    assert_eq!(
-        (info.color_type, info.bit_depth),
-        (png::ColorType::Grayscale, png::BitDepth::Sixteen),
-        "{path:?}"
-    );
-    let data = buf[..info.buffer_size()]
-        .chunks_exact(2)
-        .map(|b| u16::from_be_bytes([b[0], b[1]]))
-        .collect();
-    (info.width, info.height, data)
-}
-
-/// Binary P5 PGM with maxval > 255: 16-bit big-endian samples after the header.
-fn read_pgm16(path: &Path) -> (u32, u32, Vec<u16>) {
-    let bytes = std::fs::read(path).unwrap();
-    let mut tokens = Vec::new();
-    let mut pos = 0;
-    while tokens.len() < 4 {
-        while bytes[pos].is_ascii_whitespace() {
-            pos += 1;
-        }
-        if bytes[pos] == b'#' {
-            while bytes[pos] != b'\n' {
-                pos += 1;
-            }
-            continue;
-        }
-        let start = pos;
-        while !bytes[pos].is_ascii_whitespace() {
-            pos += 1;
-        }
-        tokens.push(std::str::from_utf8(&bytes[start..pos]).unwrap().to_string());
-    }
-    pos += 1; // one whitespace byte ends the header
-    assert_eq!(tokens[0], "P5");
-    let (w, h, maxval): (u32, u32, u32) = (
-        tokens[1].parse().unwrap(),
-        tokens[2].parse().unwrap(),
-        tokens[3].parse().unwrap(),
-    );
-    assert!(maxval > 255, "expected a 16-bit PGM");
-    let n = (w * h) as usize;
-    let data = bytes[pos..pos + 2 * n]
-        .chunks_exact(2)
-        .map(|b| u16::from_be_bytes([b[0], b[1]]))
-        .collect();
-    (w, h, data)
-}
-
 struct Reference {
     name: String,
     json: serde_json::Value,
 }
 
 fn references() -> Vec<Reference> {
-    let dir = repo().join("tests/data/fps_reference");
+    let dir = crate::support::repo("tests/data/fps_reference");
     let mut names: Vec<PathBuf> = std::fs::read_dir(&dir)
         .unwrap()
         .map(|e| e.unwrap().path())
@@ -718,12 +659,8 @@ fn canopy_cloud(
     CropBox,
 ) {
     let j = &r.json;
-    let path = repo().join(j["depth_file"].as_str().unwrap());
-    let (w, h, depth) = if path.extension().is_some_and(|e| e == "pgm") {
-        read_pgm16(&path)
-    } else {
-        read_png16(&path)
-    };
+    let path = crate::support::repo(j["depth_file"].as_str().unwrap());
+    let (w, h, depth) = canopy::synth::rgbd::read_depth_file(&path).unwrap();
     assert_eq!(
         (u64::from(w), u64::from(h)),
         (j["width"].as_u64().unwrap(), j["height"].as_u64().unwrap())

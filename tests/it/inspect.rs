@@ -8,11 +8,9 @@ use std::path::{Path, PathBuf};
 use std::sync::{Arc, OnceLock};
 
 use arrow::array::{ArrayRef, RecordBatch, UInt8Array};
-use canopy::canon::stage::{CanonOptions, canonicalize_dataset};
 use canopy::config::Pipeline;
 use canopy::dataset::Dataset;
 use canopy::dataset::frames::{column, flat_values};
-use canopy::ingest::{IngestOptions, NoProgress, discover_inputs, run_ingest};
 use canopy::inspect::figure::{EpisodeClouds, PANEL_MARGIN, render_figure};
 use canopy::inspect::render::{
     AXIS_COLORS, BLACK, Coloring, PANEL_BG, blank_panel, colormap, draw_points, tick_step,
@@ -49,24 +47,10 @@ fn sample_datasets() -> &'static (PathBuf, PathBuf) {
         remove_stale_samples();
         let root = temp_dir("inspect", "sample");
         let pipeline = Pipeline::load(&repo("pipelines/sample.toml")).unwrap();
-        let bags = discover_inputs(&[repo("data_samples/bags")]).unwrap();
         let clouds = root.join("clouds");
-        let opts = IngestOptions {
-            jobs: 2,
-            shard: None,
-        };
-        let s = run_ingest(&bags, &pipeline, &clouds, &opts, &NoProgress).unwrap();
-        assert_eq!(s.failed(), 0, "{:?}", s.outcomes);
+        crate::support::ingest(&[repo("data_samples/bags")], &pipeline, &clouds);
         let canonical = root.join("canonical");
-        canonicalize_dataset(
-            &clouds,
-            &canonical,
-            &pipeline.canon,
-            &pipeline.resolved_toml(),
-            &CanonOptions::default(),
-            &mut |_| {},
-        )
-        .unwrap();
+        crate::support::canonicalize(&clouds, &canonical, &pipeline);
         (clouds, canonical)
     })
 }
