@@ -1,5 +1,6 @@
 //! Canon throughput on 256-point clouds, one thread: the `pca` frame + canonical points + kNN
-//! (q = 10), beside the numpy + scipy reference (tests/python/canon_reference.py: eigh PCA with the
+//! (q = 10), and the `vn` estimator (seeded, batched, f64 and f32, its kNN included), beside the
+//! numpy + scipy reference (tests/python/canon_reference.py: eigh PCA with the
 //! same sign rule, cKDTree kNN) on the same clouds, in the same run, interleaved (ours, theirs,
 //! ours, theirs) so that both see the same machine load; best of each.
 //!
@@ -21,10 +22,11 @@ use std::time::Instant;
 
 use canopy::canon::FrameEstimator;
 use canopy::canon::canonicalize::canonical_points_into;
-use canopy::canon::knn::{dist2, knn, knn_tree};
+use canopy::canon::knn::{dist2, knn, knn_chunks, knn_tree};
 use canopy::canon::pca::PcaEstimator;
 use canopy::geometry::sample::{random_rotation, uniform};
 use canopy::geometry::{Mat3, Vec3, mat3_mul_vec, rz, vec3_add};
+use canopy::model::{Precision, VnEstimatorConfig, VnFrameEstimator};
 use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
@@ -32,6 +34,12 @@ const N: usize = 256;
 const Q: usize = 10;
 const FRAMES: usize = 2000;
 const ROUNDS: usize = 3;
+/// Clouds for the `vn` rows (the network is ~100x slower than `pca`; one round).
+const VN_FRAMES: usize = 256;
+/// Clouds per size of the larger-cloud kNN rows.
+const SIZE_CLOUDS: usize = 40;
+/// Clouds per `vn` forward pass (`model::vn_estimator::DEFAULT_MAX_BATCH`).
+const VN_BATCH: usize = 4;
 
 type Error = Box<dyn std::error::Error>;
 
@@ -42,6 +50,10 @@ fn gauss(rng: &mut ChaCha8Rng) -> f64 {
 }
 
 fn blob(rng: &mut ChaCha8Rng) -> Vec<[f32; 3]> {
+    blob_n(rng, N)
+}
+
+fn blob_n(rng: &mut ChaCha8Rng, n: usize) -> Vec<[f32; 3]> {
     let k = rng.random_range(2..=4usize);
     let clusters: Vec<(Vec3, Mat3, Vec3)> = (0..k)
         .map(|_| {
@@ -54,7 +66,7 @@ fn blob(rng: &mut ChaCha8Rng) -> Vec<[f32; 3]> {
             (c, random_rotation(rng), s)
         })
         .collect();
-    (0..N)
+    (0..n)
         .map(|_| {
             let (c, r, s) = &clusters[rng.random_range(0..k)];
             let g = [gauss(rng) * s[0], gauss(rng) * s[1], gauss(rng) * s[2]];
@@ -136,6 +148,27 @@ fn rate(clouds: &[Vec<[f32; 3]>], mut f: impl FnMut(&[[f32; 3]])) -> Rate {
     let (t, c) = (Instant::now(), thread_cpu_ns());
     for cl in clouds {
         f(cl);
+    }
+    let wall = t.elapsed().as_secs_f64();
+    let cpu = match (c, thread_cpu_ns()) {
+        (Some(a), Some(b)) if b > a => (b - a) as f64 * 1e-9,
+        _ => wall,
+    };
+    Rate {
+        wall: clouds.len() as f64 / wall,
+        cpu: clouds.len() as f64 / cpu,
+    }
+}
+
+/// [`rate`] over batches of `batch` clouds.
+fn rate_batched<'a>(
+    clouds: &[&'a [[f32; 3]]],
+    batch: usize,
+    mut f: impl FnMut(&[&'a [[f32; 3]]]),
+) -> Rate {
+    let (t, c) = (Instant::now(), thread_cpu_ns());
+    for b in clouds.chunks(batch) {
+        f(b);
     }
     let wall = t.elapsed().as_secs_f64();
     let cpu = match (c, thread_cpu_ns()) {
@@ -324,6 +357,38 @@ fn main() -> Result<(), Error> {
         }
     }
 
+    // The vn estimator: seeded frozen weights (defaults hidden 48, 4 layers, k = 10), batched,
+    // kNN (k + 1 deep, for the near-tie flag) included in its estimate.
+    let mut vn_rows = Vec::new();
+    for precision in [Precision::F64, Precision::F32] {
+        let est = VnFrameEstimator::seeded(VnEstimatorConfig::default(), 7, precision)?
+            .with_max_batch(VN_BATCH);
+        let sub = &clouds[..VN_FRAMES];
+        let refs: Vec<&[[f32; 3]]> = sub.iter().map(Vec::as_slice).collect();
+        est.estimate(&refs[..VN_BATCH])?; // warm-up
+        let mut res = Ok(());
+        let r = rate_batched(&refs, VN_BATCH, |b| {
+            if let Err(e) = est.estimate(b) {
+                res = Err(e);
+            }
+        });
+        res?;
+        vn_rows.push((precision, r));
+    }
+
+    // kNN alone at larger sizes: chunks against the kd-tree (where CHUNKS_MAX_POINTS comes from).
+    let mut size_rows = Vec::new();
+    for n in [1024usize, 2048, 4096] {
+        let big: Vec<Vec<[f32; 3]>> = (0..SIZE_CLOUDS).map(|_| blob_n(&mut rng, n)).collect();
+        let chunks = rate(&big, |c| {
+            std::hint::black_box(knn_chunks(c, Q).ok());
+        });
+        let tree = rate(&big, |c| {
+            std::hint::black_box(knn_tree(c, Q).ok());
+        });
+        size_rows.push((n, chunks, tree));
+    }
+
     println!(
         "canon, {FRAMES} clouds of {N} points, q = {Q}, one thread, best of {ROUNDS} interleaved rounds"
     );
@@ -332,8 +397,16 @@ fn main() -> Result<(), Error> {
     row("canopy pca + canonical points + kNN", full);
     row("  the same with the kiddo kNN path", full_tree);
     row("  pca frame only", pca_only);
-    row("  kNN only (sorted sweep)", knn_only);
+    row("  kNN only (chunks)", knn_only);
     row("  kNN only (kiddo tree path, for reference)", tree_only);
+    for (n, chunks, tree) in &size_rows {
+        row(&format!("  kNN only, {n} points: chunks"), *chunks);
+        row(&format!("  kNN only, {n} points: kiddo tree"), *tree);
+    }
+    for (precision, r) in &vn_rows {
+        let name = format!("canopy vn {precision:?} batch {VN_BATCH} + kNN ({VN_FRAMES} clouds)");
+        row(&name, *r);
+    }
     match reference_result {
         Some(Ok(r)) => {
             row("numpy eigh + scipy cKDTree (reference)", theirs);

@@ -2,12 +2,25 @@
 //! metadata.yaml disagrees with the messages) or a dataset (a directory with `meta/`): counts,
 //! tasks, files, schema, per-column stats and canonical flags.
 //!
+//! The dataset's per-column statistics and flags count are computed over its data files by
+//! polars.
+//!
 //! `canopy-inspect DATASET --png out.png [--episode E] [--frames 0,10,20]` draws one episode's
 //! clouds, raw beside canonical, in top and side views (see `canopy::inspect::figure`).
+//!
+//! `canopy-inspect DATASET --sql "SELECT ..." [--json] [--max-rows N]` runs a polars SQL query
+//! over the tables `frames` (every data row), `episodes` (`meta/episodes/`) and `tasks`, and
+//! prints the result as a table (the first N rows; the last line says how many there are) or,
+//! with `--json`, every row as a JSON object. Quote dotted column names:
+//! `SELECT episode_index, COUNT(*) AS flagged FROM frames WHERE "canonical.flags" <> 0
+//! GROUP BY episode_index`.
 
 use anyhow::{Context, Result};
 use canopy::dataset::Dataset;
-use canopy::inspect::{ColorMode, FigureOptions, episode_figure, summarize, write_png_atomic};
+use canopy::inspect::{
+    ColorMode, FigureOptions, episode_figure, render_table, rows_json, sql, summarize,
+    write_png_atomic,
+};
 use clap::{Parser, ValueEnum};
 use std::path::{Path, PathBuf};
 
@@ -15,15 +28,25 @@ use std::path::{Path, PathBuf};
 #[command(
     name = "canopy-inspect",
     version,
-    about = "Describe a bag or a dataset; draw an episode's clouds (raw vs canonical)"
+    about = "Describe a bag or a dataset; query a dataset with SQL; draw an episode's clouds \
+             (raw vs canonical)"
 )]
 struct Args {
     /// A rosbag2 directory, its metadata.yaml, a .db3 / .db3.zstd file, a .mcap file, or a
     /// dataset directory (one with meta/info.json).
     path: PathBuf,
-    /// Print machine-readable JSON instead of text.
+    /// Print machine-readable JSON instead of text (with --sql: an array of row objects).
     #[arg(long)]
     json: bool,
+    /// Run a polars SQL query over the dataset (datasets only). Tables: `frames` (every row of
+    /// the data files), `episodes` (meta/episodes/), `tasks` (meta/tasks.parquet). Quote
+    /// dotted column names: "observation.state", "canonical.flags".
+    #[arg(long, value_name = "QUERY", conflicts_with = "png")]
+    sql: Option<String>,
+    /// Rows of a --sql result printed as text (the last line gives the total); --json prints
+    /// every row.
+    #[arg(long, value_name = "N", default_value_t = 50, requires = "sql")]
+    max_rows: usize,
     /// Draw a figure of one episode into this PNG file (datasets only). Rows: frames (number
     /// on the left). Columns: raw top (x right, y up), raw side (x right, z up), then
     /// canonical top and side when the dataset has canonical.points. Crosses: the EE
@@ -136,6 +159,19 @@ fn inspect_dataset(args: &Args) -> Result<()> {
         ))?;
         return Ok(());
     }
+    if let Some(query) = &args.sql {
+        let table = sql(&ds, query)?;
+        if args.json {
+            emit(&rows_json(&table)?)?;
+        } else {
+            let mut text = render_table(&table, args.max_rows)?;
+            if table.height() > args.max_rows {
+                text.push_str("(--max-rows N prints more, --json prints every row)\n");
+            }
+            emit(&text)?;
+        }
+        return Ok(());
+    }
     let summary = summarize(&ds)?;
     if args.json {
         emit(&format!("{}\n", serde_json::to_string_pretty(&summary)?))?;
@@ -154,6 +190,9 @@ fn run(args: &Args) -> Result<()> {
     }
     if args.png.is_some() {
         anyhow::bail!("{}: --png needs a dataset directory", args.path.display());
+    }
+    if args.sql.is_some() {
+        anyhow::bail!("{}: --sql needs a dataset directory", args.path.display());
     }
     if is_bag(&args.path) {
         return inspect_bag(args);

@@ -6,7 +6,7 @@
 //!   third-moment signs), [`planar`] (SO(2): the Rz wrapper and the planar PCA); `vn` lives in
 //!   its own module. [`select::estimator_for`] picks one from `[canon]`.
 //! - [`canonicalize`]: canonical points, state and action of a frame, and the inverse maps.
-//! - [`knn`]: exact, deterministic kNN of a cloud (a sorted sweep; kiddo for large clouds).
+//! - [`knn`]: exact, deterministic kNN of a cloud (per-query SIMD passes; kiddo for large clouds).
 //! - [`stage`]: the canon stage, a clouds dataset -> a canonical dataset ([`columns`]).
 //!
 //! Numbers: means, moments and eigenvectors in f64 of the f32 points; outputs rounded to f32 once.

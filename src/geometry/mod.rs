@@ -17,6 +17,7 @@ mod convert;
 mod error;
 mod gram_schmidt;
 mod mat;
+pub(crate) mod morton;
 mod planar;
 mod quat;
 mod rot6d;

@@ -1,11 +1,14 @@
 //! Looking at a dataset (DESIGN.md "Users and their jobs" 2): a text / JSON summary
-//! ([`stats`]) and a picture of one episode's clouds, raw beside canonical, in top and side
+//! ([`stats`], its numbers computed by polars in [`query`]), SQL over the dataset's tables
+//! ([`query::sql`]) and a picture of one episode's clouds, raw beside canonical, in top and side
 //! views ([`figure`], drawn by the tiny rasterizer in [`render`]).
 //!
-//! Everything is read with the [`crate::dataset`] reader (one episode in memory at a time;
-//! the flags count reads only its two columns). Nothing here prints.
+//! The figure reads through the [`crate::dataset`] reader (one episode in memory at a time);
+//! statistics, flags and SQL read the data files with polars (each statistic reads only its
+//! column). Nothing here prints.
 
 pub mod figure;
+pub mod query;
 pub mod render;
 pub mod stats;
 
@@ -17,6 +20,7 @@ pub use figure::{
     ColorMode, EpisodeClouds, Figure, FigureOptions, default_frames, episode_figure,
     write_png_atomic,
 };
+pub use query::{ColumnStatistics, FlagCounts, render_table, rows_json, sql};
 pub use render::{Image, Projection, View};
 pub use stats::{ColumnSummary, DatasetSummary, summarize};
 
@@ -50,6 +54,29 @@ pub enum InspectError {
         #[source]
         source: png::EncodingError,
     },
+    /// polars failed (or panicked) computing `what` over the dataset's files.
+    #[error("{root}: {what}: polars: {message}")]
+    Polars {
+        root: PathBuf,
+        what: String,
+        message: String,
+    },
+    #[error("{root}: SQL query `{query}`: {message}")]
+    Sql {
+        root: PathBuf,
+        query: String,
+        message: String,
+    },
+    #[error("{root}: column `{column}` dimension {dim}: {reason}")]
+    Stats {
+        root: PathBuf,
+        column: String,
+        dim: usize,
+        reason: String,
+    },
+    /// A result table could not be written out.
+    #[error("result table: {message}")]
+    Table { message: String },
     #[error("{path}: {source}")]
     Io {
         path: PathBuf,

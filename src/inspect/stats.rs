@@ -1,22 +1,20 @@
 //! The dataset summary: format, stage, counts, tasks, episodes, data files and sizes, the
-//! schema, per-column min / mean / max per dimension (from `meta/stats.json`), and for a
-//! canonical dataset the estimator and the number of flagged frames (`canonical.flags != 0`,
-//! counted over the data: only the `episode_index` and `canonical.flags` columns are read).
+//! schema, per-column min / mean / max per dimension, and for a canonical dataset the
+//! estimator and the number of flagged frames (`canonical.flags != 0`). The statistics and the
+//! flags are computed over the data by polars ([`super::query`]); `meta/stats.json` stays what
+//! the writer wrote (the tests check that the two agree).
 
 use std::fmt;
 
-use arrow::array::{Array, AsArray};
-use arrow::datatypes::{Int64Type, UInt8Type};
-use parquet::arrow::ProjectionMask;
 use serde::Serialize;
 use serde_json::{Number, Value};
 
 use super::Result;
+use super::query::{self, ColumnStatistics};
 use crate::canon::columns::COL_FLAGS;
-use crate::canon::flags;
 use crate::canon::stage::CANON_META_PATH;
-use crate::dataset::schema::{COL_EPISODE_INDEX, leaf_and_shape, render_type};
-use crate::dataset::{Dataset, DatasetError, pq};
+use crate::dataset::schema::{leaf_and_shape, render_type};
+use crate::dataset::{Dataset, DatasetError};
 
 /// Everything `canopy-inspect DATASET` shows.
 #[derive(Debug, Clone, PartialEq, Serialize)]
@@ -56,7 +54,7 @@ pub struct DataFile {
 }
 
 /// One column: its type in the grammar of `schemas/*.json`, shape, per-dimension names when
-/// `info.json` gives them, and its statistics when `stats.json` has them.
+/// `info.json` gives them, and its statistics (numeric columns with values).
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct ColumnSummary {
     pub name: String,
@@ -67,7 +65,7 @@ pub struct ColumnSummary {
     pub stats: Option<ColumnStats>,
 }
 
-/// Per-dimension statistics as `stats.json` stores them (integers stay exact).
+/// Per-dimension statistics, in `stats.json`'s form (integers stay exact).
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct ColumnStats {
     pub min: Vec<Number>,
@@ -110,7 +108,7 @@ pub fn summarize(ds: &Dataset) -> Result<DatasetSummary> {
             bytes,
         });
     }
-    let stats = ds.stats_json()?;
+    let mut stats = query::column_stats(ds)?;
     let schema = ds.schema()?;
     let columns = schema
         .fields()
@@ -126,7 +124,10 @@ pub fn summarize(ds: &Dataset) -> Result<DatasetSummary> {
                 dtype: render_type(dt).unwrap_or_else(|| dt.to_string()),
                 shape: leaf_and_shape(dt).map(|(_, s)| s).unwrap_or_default(),
                 names,
-                stats: column_stats(stats.get(f.name())),
+                stats: stats
+                    .iter()
+                    .position(|s| s.name == *f.name())
+                    .map(|i| column_stats(stats.swap_remove(i))),
             }
         })
         .collect();
@@ -181,20 +182,13 @@ fn dim_names(v: &Value, shape: &[usize]) -> Option<Vec<String>> {
     }
 }
 
-fn column_stats(v: Option<&Value>) -> Option<ColumnStats> {
-    let v = v?;
-    let nums = |k: &str| -> Option<Vec<Number>> {
-        v.get(k)?
-            .as_array()?
-            .iter()
-            .map(|x| x.as_number().cloned())
-            .collect()
-    };
-    Some(ColumnStats {
-        min: nums("min")?,
-        mean: nums("mean")?,
-        max: nums("max")?,
-    })
+fn column_stats(s: ColumnStatistics) -> ColumnStats {
+    ColumnStats {
+        min: s.min,
+        // `query` checked that every mean is finite.
+        mean: s.mean.into_iter().filter_map(Number::from_f64).collect(),
+        max: s.max,
+    }
 }
 
 fn canon_info(ds: &Dataset) -> Result<CanonInfo> {
@@ -215,7 +209,7 @@ fn canon_info(ds: &Dataset) -> Result<CanonInfo> {
             .and_then(Value::as_str)
             .map(str::to_string)
     };
-    let (flagged_per_episode, degenerate_frames) = count_flags(ds)?;
+    let counts = query::flag_counts(ds)?;
     Ok(CanonInfo {
         estimator: text("estimator"),
         group: text("group"),
@@ -224,70 +218,10 @@ fn canon_info(ds: &Dataset) -> Result<CanonInfo> {
             .and_then(|m| m.get("knn"))
             .and_then(Value::as_u64),
         weights_sha256: text("weights_sha256"),
-        flagged_frames: flagged_per_episode.iter().sum(),
-        degenerate_frames,
-        flagged_per_episode,
+        flagged_frames: counts.flagged(),
+        degenerate_frames: counts.degenerate,
+        flagged_per_episode: counts.per_episode,
     })
-}
-
-/// Flagged frames per episode and frames with the DEGENERATE bit, reading only the
-/// `episode_index` and `canonical.flags` columns of every data file.
-fn count_flags(ds: &Dataset) -> Result<(Vec<u64>, u64)> {
-    let mut per_episode = vec![0u64; ds.episodes().len()];
-    let mut degenerate = 0u64;
-    for path in ds.data_files()? {
-        let ctx = path.display().to_string();
-        let builder = pq::open(&path)?;
-        let schema = builder.schema().clone();
-        let idx = |name: &str| {
-            schema
-                .index_of(name)
-                .map_err(|_| DatasetError::schema(&ctx, format!("no column `{name}`")))
-        };
-        let roots = [idx(COL_EPISODE_INDEX)?, idx(COL_FLAGS)?];
-        let mask = ProjectionMask::roots(builder.parquet_schema(), roots);
-        let reader = builder
-            .with_projection(mask)
-            .build()
-            .map_err(|e| DatasetError::parquet(&path, e))?;
-        for batch in reader {
-            let batch = batch.map_err(|e| DatasetError::arrow(&ctx, e))?;
-            let column = |name: &str| {
-                batch
-                    .column_by_name(name)
-                    .ok_or_else(|| DatasetError::schema(&ctx, format!("no column `{name}`")))
-            };
-            let eps = column(COL_EPISODE_INDEX)?
-                .as_primitive_opt::<Int64Type>()
-                .ok_or_else(|| DatasetError::column(&ctx, COL_EPISODE_INDEX, "not int64"))?;
-            let fl = column(COL_FLAGS)?
-                .as_primitive_opt::<UInt8Type>()
-                .ok_or_else(|| DatasetError::column(&ctx, COL_FLAGS, "not uint8"))?;
-            if eps.null_count() > 0 || fl.null_count() > 0 {
-                return Err(DatasetError::column(&ctx, COL_FLAGS, "has nulls").into());
-            }
-            for (e, f) in eps.values().iter().zip(fl.values()) {
-                if *f == 0 {
-                    continue;
-                }
-                let slot = usize::try_from(*e)
-                    .ok()
-                    .and_then(|e| per_episode.get_mut(e))
-                    .ok_or_else(|| {
-                        DatasetError::column(
-                            &ctx,
-                            COL_EPISODE_INDEX,
-                            format!("episode {e} outside 0..{}", ds.episodes().len()),
-                        )
-                    })?;
-                *slot += 1;
-                if f & flags::DEGENERATE != 0 {
-                    degenerate += 1;
-                }
-            }
-        }
-    }
-    Ok((per_episode, degenerate))
 }
 
 /// A number for the text summary: integers exactly, floats with 4 decimals (scientific when

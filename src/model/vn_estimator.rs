@@ -133,47 +133,105 @@ impl VnFrameEstimator {
         Ok(out)
     }
 
+    /// [`Self::outputs`] of clouds given in f64 (the network sees them unrounded; the kNN, which
+    /// the definition computes on f32 points, is taken of their f32 rounding). For checks of
+    /// the network's equivariance free of input rounding: the canon stage's clouds are f32.
+    pub fn outputs_f64(&self, clouds: &[&[[f64; 3]]]) -> Result<Vec<VnOutput>, EstimateError> {
+        let mut out = Vec::with_capacity(clouds.len());
+        for batch in clouds.chunks(self.max_batch) {
+            let mut prepared = Vec::with_capacity(batch.len());
+            for cloud in batch {
+                let rounded: Vec<[f32; 3]> = cloud.iter().map(|p| p.map(|v| v as f32)).collect();
+                let (mean, decentred) = decentre_f64(cloud)?;
+                let (nn, gap) = neighbors_and_gap(&rounded, self.model.k)?;
+                prepared.push((mean, decentred, nn, gap));
+            }
+            if prepared.windows(2).any(|w| w[0].1.len() != w[1].1.len()) {
+                for p in prepared {
+                    out.extend(self.forward(vec![p])?);
+                }
+            } else {
+                out.extend(self.forward(prepared)?);
+            }
+        }
+        Ok(out)
+    }
+
+    /// The frames of [`Self::outputs_f64`].
+    pub fn estimate_f64(
+        &self,
+        clouds: &[&[[f64; 3]]],
+    ) -> Result<Vec<CanonicalFrame>, EstimateError> {
+        Ok(self.outputs_f64(clouds)?.iter().map(frame_of).collect())
+    }
+
     /// One forward pass over equally sized clouds.
     fn run(&self, clouds: &[&[[f32; 3]]]) -> Result<Vec<VnOutput>, EstimateError> {
         let k = self.model.k;
-        let mut means = Vec::with_capacity(clouds.len());
-        let mut decentred = Vec::with_capacity(clouds.len());
-        let mut neighbors = Vec::with_capacity(clouds.len());
-        let mut gaps = Vec::with_capacity(clouds.len());
+        let mut prepared = Vec::with_capacity(clouds.len());
         for cloud in clouds {
             let (mean, d) = decentre(cloud)?;
             let (nn, gap) = neighbors_and_gap(cloud, k)?;
-            means.push(mean);
-            decentred.push(d);
-            neighbors.push(nn);
-            gaps.push(gap);
+            prepared.push((mean, d, nn, gap));
         }
-        let n = decentred.first().map_or(0, Vec::len);
+        self.forward(prepared)
+    }
+
+    /// The network on prepared clouds of one size: (mean, decentred points, kNN, kNN gap).
+    fn forward(&self, prepared: Vec<Prepared>) -> Result<Vec<VnOutput>, EstimateError> {
+        let k = self.model.k;
+        let count = prepared.len();
+        let n = prepared.first().map_or(0, |p| p.1.len());
         let model_err = |e: ModelError| EstimateError::Model(format!("vn: {e}"));
-        let pts: Vec<&[[f64; 3]]> = decentred.iter().map(Vec::as_slice).collect();
-        let nns: Vec<&[u16]> = neighbors.iter().map(Vec::as_slice).collect();
+        let pts: Vec<&[[f64; 3]]> = prepared.iter().map(|p| p.1.as_slice()).collect();
+        let nns: Vec<&[u16]> = prepared.iter().map(|p| p.2.as_slice()).collect();
         let points = points_tensor_f64(&pts, &self.device, self.dtype).map_err(model_err)?;
         let nbrs = neighbors_tensor(&nns, n, k, &self.device).map_err(model_err)?;
         let vectors = self.model.vectors(points, nbrs).map_err(model_err)?;
         let values = read_f64(vectors).map_err(model_err)?;
-        if values.len() != clouds.len() * 6 {
+        if values.len() != count * 6 {
             return Err(model_err(ModelError::Shape {
                 what: "vn output",
-                expected: format!("[{}, 2, 3]", clouds.len()),
+                expected: format!("[{count}, 2, 3]"),
                 got: vec![values.len()],
             }));
         }
-        Ok(means
+        Ok(prepared
             .into_iter()
-            .zip(gaps)
             .zip(values.chunks_exact(6))
-            .map(|((mean, knn_gap), v)| VnOutput {
+            .map(|((mean, _, _, knn_gap), v)| VnOutput {
                 mean,
                 vectors: [[v[0], v[1], v[2]], [v[3], v[4], v[5]]],
                 knn_gap,
             })
             .collect())
     }
+}
+
+/// A cloud ready for the network: mean, decentred points, kNN (N * k), kNN gap.
+type Prepared = (Vec3, Vec<[f64; 3]>, Vec<u16>, f64);
+
+/// The mean and the decentred cloud of an f64 cloud.
+fn decentre_f64(cloud: &[[f64; 3]]) -> Result<(Vec3, Vec<[f64; 3]>), EstimateError> {
+    if cloud.is_empty() {
+        return Err(EstimateError::Empty);
+    }
+    if let Some(i) = cloud.iter().position(|p| !p.iter().all(|v| v.is_finite())) {
+        return Err(EstimateError::NonFinite(i));
+    }
+    let n = cloud.len() as f64;
+    let mut sum = [0f64; 3];
+    for p in cloud {
+        for (s, &v) in sum.iter_mut().zip(p) {
+            *s += v;
+        }
+    }
+    let mean = sum.map(|s| s / n);
+    let d = cloud
+        .iter()
+        .map(|p| std::array::from_fn(|a| p[a] - mean[a]))
+        .collect();
+    Ok((mean, d))
 }
 
 /// The f64 mean and the decentred cloud (f64).

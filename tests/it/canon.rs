@@ -12,9 +12,9 @@ use std::path::{Path, PathBuf};
 use arrow::datatypes::{Float32Type, Schema, UInt8Type, UInt16Type};
 use canopy::canon::canonicalize::{
     action_to_base, canonical_action, canonical_points, canonical_state, points_to_base,
-    relative_to_base, relative_to_canonical, state_to_base,
+    relative_to_base, relative_to_canonical, state_to_base, to_canonical_point,
 };
-use canopy::canon::knn::{SWEEP_MAX_POINTS, knn, knn_exact, knn_sweep, knn_tree};
+use canopy::canon::knn::{CHUNKS_MAX_POINTS, knn, knn_chunks, knn_exact, knn_tree};
 use canopy::canon::none::NoneEstimator;
 use canopy::canon::pca::PcaEstimator;
 use canopy::canon::planar::{PlanarPcaEstimator, So2};
@@ -38,6 +38,7 @@ use canopy::geometry::{
     mat3_transpose, matrix_from_axis_angle, rot6d_from_matrix, rz, vec3_add, vec3_max_abs_diff,
     vec3_sub,
 };
+use canopy::model::{Precision, VnEstimatorConfig, VnFrameEstimator};
 use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
@@ -256,12 +257,28 @@ struct EquivarianceReport {
     worst: [f64; 5],
 }
 
-/// For clouds x and G x (G from `motion`), with a state, an absolute and a relative action
-/// moved with them: canonical outputs agree, and the frame of G x is G T.
+/// For clouds x and G x (G from `motion`, the moved cloud rounded to f32 as the canon stage
+/// stores clouds), with a state, an absolute and a relative action moved with them: canonical
+/// outputs agree, and the frame of G x is G T.
 fn equivariance(
     est: &dyn FrameEstimator,
     seed: u64,
     motion: fn(&mut ChaCha8Rng) -> Se3,
+) -> EquivarianceReport {
+    equivariance_with(seed, motion, |x, g| {
+        let y = moved(g, x);
+        let (fx, fy) = (est.estimate_one(x).unwrap(), est.estimate_one(&y).unwrap());
+        let diff = cloud_diff(&canonical_points(&fx, x), &canonical_points(&fy, &y));
+        (fx, fy, diff)
+    })
+}
+
+/// The harness of [`equivariance`]: `frames(x, G)` gives the frames of x and G x and the
+/// largest difference of their canonical points.
+fn equivariance_with(
+    seed: u64,
+    motion: fn(&mut ChaCha8Rng) -> Se3,
+    frames: impl Fn(&[[f32; 3]], &Se3) -> (CanonicalFrame, CanonicalFrame, f64),
 ) -> EquivarianceReport {
     let mut rng = rng(seed);
     let mut rep = EquivarianceReport {
@@ -272,18 +289,14 @@ fn equivariance(
     for case in 0..CASES {
         let x = cloud(&mut rng, case, N);
         let g = motion(&mut rng);
-        let y = moved(&g, &x);
-        let (fx, fy) = (est.estimate_one(&x).unwrap(), est.estimate_one(&y).unwrap());
+        let (fx, fy, points) = frames(&x, &g);
         if (fx.flags | fy.flags) & flags::DEGENERATE != 0 {
             rep.flagged += 1;
             continue;
         }
         rep.checked += 1;
         let w = &mut rep.worst;
-        w[0] = w[0].max(cloud_diff(
-            &canonical_points(&fx, &x),
-            &canonical_points(&fy, &y),
-        ));
+        w[0] = w[0].max(points);
         w[1] = w[1].max(frame_diff(&moved_frame(&g, &fx), &fy));
 
         let p0 = random_pose(&mut rng);
@@ -351,6 +364,33 @@ fn random_motion(rng: &mut ChaCha8Rng) -> Se3 {
 
 fn planar_motion(rng: &mut ChaCha8Rng) -> Se3 {
     random_planar_se3(rng, 1.0)
+}
+
+/// The `vn` estimator (seeded frozen network, the default hyper-parameters) on the same
+/// harness, with the moved cloud kept in f64 (`estimate_f64`): the network is equivariant as a
+/// function, so canonical outputs agree to rounding. (On f32-rounded clouds they agree to
+/// ~1e-5 only: the seeded network's output vectors are ~1e-4 of the cloud's size and amplify
+/// the input's rounding; `tests/it/vn.rs` measures that and prints its distribution.)
+#[test]
+fn vn_so3_is_equivariant_on_unrounded_clouds() {
+    let est = VnFrameEstimator::seeded(VnEstimatorConfig::default(), 11, Precision::F64).unwrap();
+    let widen = |c: &[[f32; 3]]| -> Vec<[f64; 3]> { c.iter().map(|p| p.map(f64::from)).collect() };
+    let rep = equivariance_with(12, random_motion, |x, g| {
+        let xd = widen(x);
+        let yd: Vec<[f64; 3]> = xd.iter().map(|p| g.apply_point(p)).collect();
+        let f = est.estimate_f64(&[&xd, &yd]).unwrap();
+        let canon = |f: &CanonicalFrame, c: &[[f64; 3]]| -> Vec<Vec3> {
+            c.iter().map(|p| to_canonical_point(f, p)).collect()
+        };
+        let (cx, cy) = (canon(&f[0], &xd), canon(&f[1], &yd));
+        let diff = cx
+            .iter()
+            .zip(&cy)
+            .map(|(a, b)| vec3_max_abs_diff(a, b))
+            .fold(0.0, f64::max);
+        (f[0], f[1], diff)
+    });
+    assert_equivariant("vn so3 (unrounded clouds)", &rep, CASES / 10);
 }
 
 #[test]
@@ -550,9 +590,9 @@ fn tie_cloud(rng: &mut ChaCha8Rng, n: usize) -> Vec<[f32; 3]> {
 fn knn_is_the_definition_on_every_path() {
     let mut r = rng(8);
     for case in 0..CASES {
-        // Mostly small clouds (the sweep), some past SWEEP_MAX_POINTS (the tree).
+        // Mostly small clouds (chunks), some past CHUNKS_MAX_POINTS (the tree).
         let n = if case % 50 == 0 {
-            r.random_range(SWEEP_MAX_POINTS + 1..SWEEP_MAX_POINTS + 600)
+            r.random_range(CHUNKS_MAX_POINTS + 1..CHUNKS_MAX_POINTS + 600)
         } else {
             r.random_range(1..400)
         };
@@ -565,7 +605,7 @@ fn knn_is_the_definition_on_every_path() {
         let want = knn_exact(&c, q).unwrap();
         assert_eq!(knn(&c, q).unwrap(), want, "case {case}: n {n} q {q}");
         if n <= 400 || case % 100 == 0 {
-            assert_eq!(knn_sweep(&c, q).unwrap(), want, "sweep, case {case}");
+            assert_eq!(knn_chunks(&c, q).unwrap(), want, "chunks, case {case}");
             assert_eq!(knn_tree(&c, q).unwrap().0, want, "tree, case {case}");
         }
         // Each row: the point itself or a duplicate at distance 0 first, distances non-decreasing.

@@ -406,7 +406,7 @@ fn missing_and_empty_episodes_are_named() {
     assert_eq!(clouds.n_points, 256);
 }
 
-/// The summary of the ingest dataset: counts from the episodes, stats from stats.json, the
+/// The summary of the ingest dataset: counts from the episodes, stats computed by polars, the
 /// schema; the text has the counts; the binary prints the same as text and JSON.
 #[test]
 fn summary_of_an_ingest_dataset() {
@@ -526,7 +526,8 @@ fn summary_of_an_ingest_dataset() {
 }
 
 /// The canonical dataset's summary counts flagged frames over the data: with flags set by hand
-/// on every 7th row the count, the per-episode split and the DEGENERATE count follow.
+/// on every 7th row the count, the per-episode split and the DEGENERATE count follow, and a SQL
+/// query over `canonical.flags` gives the same numbers.
 #[test]
 fn summary_counts_canonical_flags() {
     let (_, canonical) = sample_datasets();
@@ -607,6 +608,24 @@ fn summary_counts_canonical_flags() {
         )),
         "{s2}"
     );
+    // SQL over `canonical.flags` agrees with the summary, in total and per episode.
+    let ds3 = Dataset::open(&copy).unwrap();
+    for (d, c) in [(&ds, s.canon.as_ref().unwrap()), (&ds3, &c2)] {
+        let n = sql_rows(
+            d,
+            "SELECT COUNT(*) AS n FROM frames WHERE \"canonical.flags\" <> 0",
+        );
+        assert_eq!(n[0]["n"].as_u64(), Some(c.flagged_frames));
+        let per: Vec<u64> = sql_rows(
+            d,
+            "SELECT episode_index, SUM(CASE WHEN \"canonical.flags\" <> 0 THEN 1 ELSE 0 END) \
+             AS flagged FROM frames GROUP BY episode_index ORDER BY episode_index",
+        )
+        .iter()
+        .map(|r| r["flagged"].as_u64().unwrap())
+        .collect();
+        assert_eq!(per, c.flagged_per_episode);
+    }
     std::fs::remove_dir_all(&copy).unwrap();
 }
 
@@ -663,4 +682,387 @@ fn copy_dir(from: &Path, to: &Path) {
             std::fs::copy(e.path(), &target).unwrap();
         }
     }
+}
+
+/// Values per last-axis dimension in one frame: the product of the other axes.
+fn per_frame(shape: &[usize]) -> u64 {
+    shape
+        .split_last()
+        .map_or(1, |(_, rest)| rest.iter().product::<usize>() as u64)
+}
+
+/// polars' column statistics equal `meta/stats.json`, which the arrow writer computed
+/// independently (exact integer sums, f64 deviations, episodes merged by Chan's formula):
+/// every column of both sample datasets and every dimension; integers exactly, float min / max
+/// as the same f32, means within 1e-6 relative; counts are frames x the other axes.
+#[test]
+fn polars_stats_equal_stats_json() {
+    let (clouds, canonical) = sample_datasets();
+    let mut worst_mean = 0.0f64;
+    let mut checked = 0usize;
+    for root in [clouds, canonical] {
+        let ds = Dataset::open(root).unwrap();
+        let json = ds.stats_json().unwrap();
+        let pl = canopy::inspect::query::column_stats(&ds).unwrap();
+        let mut pl_names: Vec<&str> = pl.iter().map(|c| c.name.as_str()).collect();
+        let mut json_names: Vec<&str> = json
+            .as_object()
+            .unwrap()
+            .keys()
+            .map(String::as_str)
+            .collect();
+        pl_names.sort_unstable();
+        json_names.sort_unstable();
+        assert_eq!(pl_names, json_names, "{}", root.display());
+        let schema = ds.schema().unwrap();
+        for c in &pl {
+            let j = &json[&c.name];
+            let field = schema.field_with_name(&c.name).unwrap();
+            let (_, shape) = canopy::dataset::schema::leaf_and_shape(field.data_type()).unwrap();
+            let dims = j["min"].as_array().unwrap().len();
+            assert_eq!(c.min.len(), dims, "{}", c.name);
+            assert_eq!(c.mean.len(), dims, "{}", c.name);
+            assert_eq!(c.max.len(), dims, "{}", c.name);
+            let frames = j["count"][0].as_u64().unwrap();
+            assert_eq!(frames, ds.info().total_frames);
+            for d in 0..dims {
+                assert_eq!(c.count[d], frames * per_frame(&shape), "{} [{d}]", c.name);
+                for (stat, got) in [("min", &c.min[d]), ("max", &c.max[d])] {
+                    let want = &j[stat][d];
+                    if want.is_i64() || want.is_u64() {
+                        assert_eq!(Some(got), want.as_number(), "{} {stat}[{d}]", c.name);
+                        assert!(got.is_i64() || got.is_u64(), "{} stays an integer", c.name);
+                    } else {
+                        // The f32 value both came from (serde_json may read the text 1 ulp
+                        // off in f64).
+                        let (g, w) = (got.as_f64().unwrap(), want.as_f64().unwrap());
+                        assert_eq!(g as f32, w as f32, "{} {stat}[{d}]", c.name);
+                        assert!((g - w).abs() <= 1e-12 * w.abs(), "{} {stat}[{d}]", c.name);
+                    }
+                }
+                let (g, w) = (c.mean[d], j["mean"][d].as_f64().unwrap());
+                let rel = (g - w).abs() / g.abs().max(w.abs()).max(f64::MIN_POSITIVE);
+                assert!(rel <= 1e-6, "{} mean[{d}]: {g} vs {w} ({rel:e})", c.name);
+                worst_mean = worst_mean.max(rel);
+                checked += 1;
+            }
+        }
+    }
+    eprintln!(
+        "polars vs stats.json: {checked} dimensions, worst mean relative difference {worst_mean:e}"
+    );
+    assert!(checked > 60, "{checked}");
+}
+
+/// Every SQL result as JSON rows (through the same writer the binary uses).
+fn sql_rows(ds: &Dataset, query: &str) -> Vec<serde_json::Value> {
+    let df = canopy::inspect::sql(ds, query).unwrap();
+    let text = canopy::inspect::rows_json(&df).unwrap();
+    serde_json::from_str::<serde_json::Value>(&text)
+        .unwrap()
+        .as_array()
+        .unwrap()
+        .clone()
+}
+
+/// SQL over `frames`: frames per episode are the episodes' lengths, a cell of a vector column
+/// is the row's stored vector, a join with `episodes` and with `tasks` lines up.
+#[test]
+fn sql_over_frames_episodes_and_tasks() {
+    let (_, canonical) = sample_datasets();
+    let ds = Dataset::open(canonical).unwrap();
+    let rows = sql_rows(
+        &ds,
+        "SELECT episode_index, COUNT(*) AS n FROM frames GROUP BY episode_index ORDER BY \
+         episode_index",
+    );
+    let lengths: Vec<(u64, u64)> = ds
+        .episodes()
+        .iter()
+        .map(|e| (e.episode_index, e.length))
+        .collect();
+    let got: Vec<(u64, u64)> = rows
+        .iter()
+        .map(|r| {
+            (
+                r["episode_index"].as_u64().unwrap(),
+                r["n"].as_u64().unwrap(),
+            )
+        })
+        .collect();
+    assert_eq!(got, lengths);
+
+    // Row 5 of episode 1: its state vector, its 256 x 3 canonical cloud.
+    let rows = sql_rows(
+        &ds,
+        "SELECT \"index\", \"observation.state\", \"canonical.points\" FROM frames \
+         WHERE episode_index = 1 AND frame_index = 5",
+    );
+    assert_eq!(rows.len(), 1);
+    let b = ds.read_episode(1).unwrap();
+    let state = flat_values::<arrow::datatypes::Float32Type>(
+        column(&b, "observation.state", "t").unwrap(),
+        "s",
+        &[8],
+        "t",
+    )
+    .unwrap();
+    let got: Vec<f32> = rows[0]["observation.state"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|v| v.as_f64().unwrap() as f32)
+        .collect();
+    assert_eq!(got, state[5 * 8..6 * 8]);
+    let pts = flat_values::<arrow::datatypes::Float32Type>(
+        column(&b, "canonical.points", "t").unwrap(),
+        "p",
+        &[256, 3],
+        "t",
+    )
+    .unwrap();
+    let cloud = rows[0]["canonical.points"].as_array().unwrap();
+    assert_eq!(cloud.len(), 256);
+    for (i, p) in cloud.iter().enumerate() {
+        let p: Vec<f32> = p
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|v| v.as_f64().unwrap() as f32)
+            .collect();
+        assert_eq!(
+            p,
+            pts[(5 * 256 + i) * 3..(5 * 256 + i + 1) * 3],
+            "point {i}"
+        );
+    }
+    let first = ds.episodes()[1].dataset_from_index;
+    assert_eq!(rows[0]["index"].as_u64(), Some(first + 5));
+    // Fixed-size arrays are lists in SQL: 1-based subscripts and ARRAY_LENGTH work.
+    let rows = sql_rows(
+        &ds,
+        "SELECT \"observation.state\"[1] AS x, \"observation.state\"[8] AS g, \
+         \"canonical.points\"[2] AS p1, ARRAY_LENGTH(\"canonical.points\") AS n FROM frames \
+         WHERE episode_index = 1 AND frame_index = 5",
+    );
+    assert_eq!(rows[0]["x"].as_f64().map(|v| v as f32), Some(state[5 * 8]));
+    assert_eq!(
+        rows[0]["g"].as_f64().map(|v| v as f32),
+        Some(state[5 * 8 + 7])
+    );
+    let p1: Vec<f32> = rows[0]["p1"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|v| v.as_f64().unwrap() as f32)
+        .collect();
+    assert_eq!(p1, pts[(5 * 256 + 1) * 3..(5 * 256 + 2) * 3]);
+    assert_eq!(rows[0]["n"].as_u64(), Some(256));
+
+    // A join with the episodes table: every frame finds its episode, counts match lengths.
+    let rows = sql_rows(
+        &ds,
+        "SELECT f.episode_index, COUNT(*) AS n, MIN(e.length) AS len, \
+         MIN(e.\"canopy/source_path\") AS source \
+         FROM frames f JOIN episodes e ON f.episode_index = e.episode_index \
+         GROUP BY f.episode_index ORDER BY f.episode_index",
+    );
+    assert_eq!(rows.len(), 4);
+    for (r, e) in rows.iter().zip(ds.episodes()) {
+        assert_eq!(r["n"].as_u64(), Some(e.length));
+        assert_eq!(r["len"].as_u64(), Some(e.length));
+        assert_eq!(r["source"].as_str(), Some(e.source.path.as_str()));
+    }
+    // And with the tasks table.
+    let rows = sql_rows(
+        &ds,
+        "SELECT t.task, COUNT(*) AS n FROM frames f JOIN tasks t ON f.task_index = t.task_index \
+         GROUP BY t.task",
+    );
+    assert_eq!(rows.len(), 1);
+    assert_eq!(rows[0]["task"].as_str(), Some(ds.tasks()[0].as_str()));
+    assert_eq!(rows[0]["n"].as_u64(), Some(ds.info().total_frames));
+}
+
+/// A query polars cannot parse and one on a missing column are errors that name the query
+/// and the dataset; so is any query over a truncated data file (no panic).
+#[test]
+fn bad_queries_and_damaged_files_are_errors() {
+    let (clouds, _) = sample_datasets();
+    let ds = Dataset::open(clouds).unwrap();
+    for query in [
+        "SELEC episode_index FROM frames",
+        "SELECT \"no.such.column\" FROM frames",
+        "SELECT * FROM no_such_table",
+    ] {
+        let err = canopy::inspect::sql(&ds, query).unwrap_err();
+        assert!(
+            matches!(&err, InspectError::Sql { query: q, .. } if q == query),
+            "{err}"
+        );
+        let text = err.to_string();
+        assert!(text.contains(query), "{text}");
+        assert!(text.contains(&clouds.display().to_string()), "{text}");
+    }
+    let err = canopy::inspect::sql(&ds, "SELECT \"no.such.column\" FROM frames").unwrap_err();
+    assert!(err.to_string().contains("no.such.column"), "{err}");
+
+    // The data file cut in half: the summary and a query fail, naming the dataset.
+    let copy = temp_dir("inspect", "damaged");
+    copy_dir(clouds, &copy);
+    let ds2 = Dataset::open(&copy).unwrap();
+    let file = ds2.data_files().unwrap().remove(0);
+    let bytes = std::fs::read(&file).unwrap();
+    std::fs::write(&file, &bytes[..bytes.len() / 2]).unwrap();
+    let err = summarize(&ds2).unwrap_err();
+    assert!(
+        err.to_string().contains(&copy.display().to_string()),
+        "{err}"
+    );
+    let err = canopy::inspect::sql(&ds2, "SELECT COUNT(*) FROM frames").unwrap_err();
+    assert!(matches!(err, InspectError::Sql { .. }), "{err}");
+    assert!(err.to_string().contains("table `frames`"), "{err}");
+    // Garbage of the right size at the file's head.
+    let mut junk = bytes.clone();
+    for b in junk.iter_mut().take(4096) {
+        *b = 0x5a;
+    }
+    std::fs::write(&file, &junk).unwrap();
+    let err = canopy::inspect::sql(&ds2, "SELECT MAX(\"index\") AS m FROM frames").unwrap_err();
+    assert!(err.to_string().contains("SELECT MAX"), "{err}");
+    std::fs::remove_dir_all(&copy).unwrap();
+}
+
+/// `canopy-inspect DATASET --sql`: the text table has the counts and says how many rows it
+/// left out; `--json` rows parse to the episodes' lengths; a bad query exits 1 naming it.
+#[test]
+fn binary_runs_sql() {
+    let (clouds, _) = sample_datasets();
+    let ds = Dataset::open(clouds).unwrap();
+    let exe = env!("CARGO_BIN_EXE_canopy-inspect");
+    let q = "SELECT episode_index, COUNT(*) AS n FROM frames GROUP BY episode_index ORDER BY \
+             episode_index";
+    let out = std::process::Command::new(exe)
+        .arg(clouds)
+        .args(["--sql", q])
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let text = String::from_utf8(out.stdout).unwrap();
+    let lines: Vec<&str> = text.lines().collect();
+    assert_eq!(lines.len(), 3 + 4 + 1, "{text}");
+    assert_eq!(
+        lines[0].split_whitespace().collect::<Vec<_>>(),
+        ["episode_index", "n"]
+    );
+    for (line, e) in lines[3..7].iter().zip(ds.episodes()) {
+        let cells: Vec<u64> = line
+            .split_whitespace()
+            .map(|c| c.parse().unwrap())
+            .collect();
+        assert_eq!(cells, [e.episode_index, e.length], "{text}");
+    }
+    assert_eq!(lines[7], "(4 rows, 2 columns)");
+
+    let out = std::process::Command::new(exe)
+        .arg(clouds)
+        .args(["--sql", q, "--json"])
+        .output()
+        .unwrap();
+    assert!(out.status.success());
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    let got: Vec<(u64, u64)> = v
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|r| {
+            (
+                r["episode_index"].as_u64().unwrap(),
+                r["n"].as_u64().unwrap(),
+            )
+        })
+        .collect();
+    let want: Vec<(u64, u64)> = ds
+        .episodes()
+        .iter()
+        .map(|e| (e.episode_index, e.length))
+        .collect();
+    assert_eq!(got, want);
+
+    // Every frame's index, 5 rows printed: the table says how many were left out.
+    let out = std::process::Command::new(exe)
+        .arg(clouds)
+        .args(["--sql", "SELECT \"index\" FROM frames", "--max-rows", "5"])
+        .output()
+        .unwrap();
+    assert!(out.status.success());
+    let text = String::from_utf8(out.stdout).unwrap();
+    let frames = ds.info().total_frames;
+    assert!(
+        text.contains(&format!(
+            "({frames} rows, 1 column; showing the first 5, {} left out)",
+            frames - 5
+        )),
+        "{text}"
+    );
+    let values: Vec<&str> = text.lines().skip(3).take(5).map(str::trim).collect();
+    assert_eq!(values, ["0", "1", "2", "3", "4"], "{text}");
+
+    let out = std::process::Command::new(exe)
+        .arg(clouds)
+        .args(["--sql", "SELECT nope FROM frames"])
+        .output()
+        .unwrap();
+    assert_eq!(out.status.code(), Some(1));
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("SELECT nope FROM frames"), "{err}");
+}
+
+/// A NaN in a float column (which canopy's writer refuses, so only a foreign or edited file
+/// has one) makes the summary an error naming the column and dimension, not a silent number.
+#[test]
+fn a_nan_in_the_data_is_named() {
+    let (clouds, _) = sample_datasets();
+    let copy = temp_dir("inspect", "nan");
+    copy_dir(clouds, &copy);
+    let ds = Dataset::open(&copy).unwrap();
+    let file = ds.data_files().unwrap().remove(0);
+    let batch = canopy::dataset::pq::read_batch(&file, None).unwrap();
+    let i = batch.schema().index_of("timestamp").unwrap();
+    let mut ts: Vec<f32> = batch
+        .column(i)
+        .as_any()
+        .downcast_ref::<arrow::array::Float32Array>()
+        .unwrap()
+        .values()
+        .to_vec();
+    ts[3] = f32::NAN;
+    let mut cols: Vec<ArrayRef> = batch.columns().to_vec();
+    cols[i] = Arc::new(arrow::array::Float32Array::from(ts));
+    let edited = RecordBatch::try_new(batch.schema(), cols).unwrap();
+    let mut w = parquet::arrow::ArrowWriter::try_new(
+        std::fs::File::create(&file).unwrap(),
+        edited.schema(),
+        None,
+    )
+    .unwrap();
+    w.write(&edited).unwrap();
+    w.close().unwrap();
+    let err = summarize(&Dataset::open(&copy).unwrap()).unwrap_err();
+    assert!(
+        matches!(&err, InspectError::Stats { column, dim: 0, .. } if column == "timestamp"),
+        "{err}"
+    );
+    assert!(err.to_string().contains("not a finite number"), "{err}");
+    // SQL still reads it: the NaN is a value like any other.
+    let rows = sql_rows(
+        &Dataset::open(&copy).unwrap(),
+        "SELECT \"timestamp\" FROM frames WHERE \"index\" = 3",
+    );
+    assert!(rows[0]["timestamp"].is_null(), "NaN prints as null in JSON");
+    std::fs::remove_dir_all(&copy).unwrap();
 }

@@ -1,0 +1,106 @@
+//! Point order along a Morton (Z-order) curve over the points' bounding box: nearby points get
+//! nearby positions, so that runs of consecutive points make compact boxes (the FPS tree's
+//! leaves, the kNN's blocks) and consecutive queries are close to each other.
+
+/// Bits per axis of the Morton code: a 2^8 grid over the bounding box, cells much smaller than
+/// the spacing of a few hundred points.
+const MORTON_BITS: u32 = 8;
+/// Radix digits of the sort: 12 bits (2 passes) for large clouds, 8 bits (3 passes, a 256-entry
+/// count table) below `SMALL_DIGITS_BELOW` points, where clearing a 4,096-entry table would cost
+/// more than the points. Both give the same (stable) order.
+const DIGIT_BITS_LARGE: u32 = 12;
+const DIGIT_BITS_SMALL: u32 = 8;
+const SMALL_DIGITS_BELOW: usize = 16_384;
+
+/// `SPREAD[v]` = the 8 bits of v moved to every third bit.
+const SPREAD: [u32; 256] = {
+    let mut t = [0u32; 256];
+    let mut v = 0;
+    while v < 256 {
+        let mut b = 0;
+        while b < 8 {
+            t[v] |= ((v as u32 >> b) & 1) << (3 * b);
+            b += 1;
+        }
+        v += 1;
+    }
+    t
+};
+
+/// Per-axis bounds of the points, in f32 (lane-wise over the flat array so that it vectorizes).
+fn bounds(points: &[[f32; 3]]) -> ([f32; 3], [f32; 3]) {
+    let flat = points.as_flattened();
+    let mut lo = [f32::INFINITY; 12];
+    let mut hi = [f32::NEG_INFINITY; 12];
+    let chunks = flat.chunks_exact(12);
+    let rest = chunks.remainder();
+    for c in chunks {
+        for l in 0..12 {
+            lo[l] = if c[l] < lo[l] { c[l] } else { lo[l] };
+            hi[l] = if c[l] > hi[l] { c[l] } else { hi[l] };
+        }
+    }
+    for (l, &v) in rest.iter().enumerate() {
+        lo[l] = lo[l].min(v);
+        hi[l] = hi[l].max(v);
+    }
+    let mut out = ([f32::INFINITY; 3], [f32::NEG_INFINITY; 3]);
+    for l in 0..12 {
+        out.0[l % 3] = out.0[l % 3].min(lo[l]);
+        out.1[l % 3] = out.1[l % 3].max(hi[l]);
+    }
+    out
+}
+
+/// Point order by Morton code of the points quantized over their bounding box; equal codes keep
+/// index order (stable LSD radix sort). Any order is correct; this one makes leaves compact.
+pub(crate) fn morton_order(points: &[[f32; 3]]) -> Vec<u32> {
+    let (lo, hi) = bounds(points);
+    let cells = ((1u32 << MORTON_BITS) - 1) as f32;
+    // f32 is plenty for a cell number; extents are finite differences of finite values.
+    let scale = [0, 1, 2].map(|a| {
+        let ext = hi[a] - lo[a];
+        if ext > 0.0 && ext.is_finite() {
+            cells / ext
+        } else {
+            0.0
+        }
+    });
+    // (code << 32) | index: sorting by the code digits only keeps equal codes in index order.
+    let mut keys: Vec<u64> = points
+        .iter()
+        .enumerate()
+        .map(|(i, p)| {
+            // `as u8` saturates (NaN -> 0): any value gives a valid cell, rounding is harmless.
+            let q = [0, 1, 2].map(|a| SPREAD[((p[a] - lo[a]) * scale[a]) as u8 as usize]);
+            let code = q[0] | (q[1] << 1) | (q[2] << 2);
+            (u64::from(code) << 32) | i as u64
+        })
+        .collect();
+    let mut tmp = vec![0u64; keys.len()];
+    let digit_bits = if keys.len() < SMALL_DIGITS_BELOW {
+        DIGIT_BITS_SMALL
+    } else {
+        DIGIT_BITS_LARGE
+    };
+    let buckets = 1usize << digit_bits;
+    let mut count = vec![0usize; buckets + 1];
+    for pass in 0..(3 * MORTON_BITS).div_ceil(digit_bits) {
+        let shift = 32 + pass * digit_bits;
+        let digit = |k: u64| ((k >> shift) as usize) & (buckets - 1);
+        count.fill(0);
+        for &k in &keys {
+            count[digit(k) + 1] += 1;
+        }
+        for b in 0..buckets {
+            count[b + 1] += count[b];
+        }
+        for &k in &keys {
+            let d = digit(k);
+            tmp[count[d]] = k;
+            count[d] += 1;
+        }
+        std::mem::swap(&mut keys, &mut tmp);
+    }
+    keys.into_iter().map(|k| k as u32).collect()
+}
