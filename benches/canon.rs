@@ -145,22 +145,11 @@ impl Rate {
 
 /// Frames per second (wall, CPU) of `f` over all clouds.
 fn rate(clouds: &[Vec<[f32; 3]>], mut f: impl FnMut(&[[f32; 3]])) -> Rate {
-    let (t, c) = (Instant::now(), thread_cpu_ns());
-    for cl in clouds {
-        f(cl);
-    }
-    let wall = t.elapsed().as_secs_f64();
-    let cpu = match (c, thread_cpu_ns()) {
-        (Some(a), Some(b)) if b > a => (b - a) as f64 * 1e-9,
-        _ => wall,
-    };
-    Rate {
-        wall: clouds.len() as f64 / wall,
-        cpu: clouds.len() as f64 / cpu,
-    }
+    let refs: Vec<&[[f32; 3]]> = clouds.iter().map(Vec::as_slice).collect();
+    rate_batched(&refs, 1, |b| b.iter().for_each(|c| f(c)))
 }
 
-/// [`rate`] over batches of `batch` clouds.
+/// Frames per second (wall, CPU) of `f` over all clouds, `batch` clouds per call.
 fn rate_batched<'a>(
     clouds: &[&'a [[f32; 3]]],
     batch: usize,

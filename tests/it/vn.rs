@@ -73,6 +73,26 @@ fn decentred(cloud: &[[f32; 3]]) -> Vec<[f64; 3]> {
         .collect()
 }
 
+/// 64 random clouds x, random motions (Q, b) and the moved clouds f32(Q x + b).
+#[allow(clippy::type_complexity)]
+fn moved_batch(
+    rng: &mut ChaCha8Rng,
+) -> (Vec<Vec<[f32; 3]>>, Vec<(Mat3, Vec3)>, Vec<Vec<[f32; 3]>>) {
+    let xs: Vec<Vec<[f32; 3]>> = (0..64).map(|_| random_cloud(rng, N)).collect();
+    let motions: Vec<(Mat3, Vec3)> = (0..64)
+        .map(|_| {
+            let b: Vec3 = std::array::from_fn(|_| rng.random_range(-2.0..2.0));
+            (random_rotation(rng), b)
+        })
+        .collect();
+    let ys = xs
+        .iter()
+        .zip(&motions)
+        .map(|(x, (q, b))| transform(x, q, b))
+        .collect();
+    (xs, motions, ys)
+}
+
 fn frozen(precision: Precision) -> VnFrameEstimator {
     VnFrameEstimator::seeded(VnEstimatorConfig::default(), SEED, precision).unwrap()
 }
@@ -151,18 +171,7 @@ fn estimator_so3_equivariance_f32_clouds() {
     let mut rng = ChaCha8Rng::seed_from_u64(0x5eed_0001);
     let (mut errors, mut max_trans, mut flagged) = (Vec::new(), 0f64, 0usize);
     for _ in 0..16 {
-        let xs: Vec<Vec<[f32; 3]>> = (0..64).map(|_| random_cloud(&mut rng, N)).collect();
-        let motions: Vec<(Mat3, Vec3)> = (0..64)
-            .map(|_| {
-                let b: Vec3 = std::array::from_fn(|_| rng.random_range(-2.0..2.0));
-                (random_rotation(&mut rng), b)
-            })
-            .collect();
-        let ys: Vec<Vec<[f32; 3]>> = xs
-            .iter()
-            .zip(&motions)
-            .map(|(x, (q, b))| transform(x, q, b))
-            .collect();
+        let (xs, motions, ys) = moved_batch(&mut rng);
         let fx = est.estimate(&slices(&xs)).unwrap();
         let fy = est.estimate(&slices(&ys)).unwrap();
         for ((a, b), (q, t)) in fx.iter().zip(&fy).zip(&motions) {
@@ -746,4 +755,103 @@ fn reference(w: &Weights, x: &[[f64; 3]], nn: &[u16], k: usize) -> Feat {
     let f = mean(&out);
     let f = lin_act(&lin_act(&f, &w.fc[0]), &w.fc[1]);
     linear(&f, &w.head)
+}
+
+/// Rank correlation (Spearman) of two samples.
+fn spearman(a: &[f64], b: &[f64]) -> f64 {
+    let rank = |v: &[f64]| {
+        let mut idx: Vec<usize> = (0..v.len()).collect();
+        idx.sort_by(|&i, &j| v[i].total_cmp(&v[j]));
+        let mut r = vec![0.0; v.len()];
+        for (k, &i) in idx.iter().enumerate() {
+            r[i] = k as f64;
+        }
+        r
+    };
+    let (ra, rb) = (rank(a), rank(b));
+    let m = (a.len() as f64 - 1.0) / 2.0;
+    let cov: f64 = ra.iter().zip(&rb).map(|(x, y)| (x - m) * (y - m)).sum();
+    let var: f64 = ra.iter().map(|x| (x - m) * (x - m)).sum();
+    cov / var
+}
+
+/// Which per-frame quantity would predict the f32-rounding error |R(f32(Qx+b)) - Q R(x)| of
+/// the seeded network, so that bad frames could be flagged? Candidates: a perturbation probe
+/// (the same error for one fixed rotation, i.e. twice the work), the output norms |r1|,
+/// |r2 ⊥ r1| relative to the cloud's RMS radius, and the sine between r1 and r2. Prints the
+/// rank correlation of each with the error over 1,024 cases, and the worst error left when the
+/// 10% most suspicious frames are flagged; checks the README's claim ("How exact vn is") that
+/// none of them leaves the unflagged frames within 1e-5. Slow (3 x 1,024 f64 passes), so run
+/// by hand: `cargo test --release --test it vn::conditioning_predictors -- --ignored --nocapture`.
+#[test]
+#[ignore]
+fn conditioning_predictors() {
+    let est = frozen(Precision::F64);
+    let probe_rotation = canopy::geometry::matrix_from_axis_angle(&[0.5, -0.4, 0.3]);
+    let mut rng = ChaCha8Rng::seed_from_u64(0x5eed_0001);
+    let mut rows: Vec<[f64; 5]> = Vec::new();
+    for _ in 0..16 {
+        let (xs, motions, ys) = moved_batch(&mut rng);
+        let probes: Vec<Vec<[f32; 3]>> = xs
+            .iter()
+            .map(|x| transform(x, &probe_rotation, &[0.0; 3]))
+            .collect();
+        let fx = est.estimate(&slices(&xs)).unwrap();
+        let fy = est.estimate(&slices(&ys)).unwrap();
+        let fp = est.estimate(&slices(&probes)).unwrap();
+        let ox = est.outputs(&slices(&xs)).unwrap();
+        for c in 0..64 {
+            if (fx[c].flags | fy[c].flags | fp[c].flags) & flags::DEGENERATE != 0 {
+                continue;
+            }
+            let q = &motions[c].0;
+            let error = mat3_max_abs_diff(&fy[c].rotation, &mat3_mul(q, &fx[c].rotation));
+            let probe =
+                mat3_max_abs_diff(&fp[c].rotation, &mat3_mul(&probe_rotation, &fx[c].rotation));
+            let rms = (decentred(&xs[c])
+                .iter()
+                .map(|p| p.iter().map(|v| v * v).sum::<f64>())
+                .sum::<f64>()
+                / N as f64)
+                .sqrt();
+            let [r1, r2] = ox[c].vectors;
+            let n1 = norm(&r1);
+            let along = r2.iter().zip(&r1).map(|(a, b)| a * b).sum::<f64>() / (n1 * n1);
+            let perp: Vec3 = std::array::from_fn(|a| r2[a] - along * r1[a]);
+            let sine = norm(&cross(&r1, &r2)) / (n1 * norm(&r2));
+            rows.push([error, probe, n1 / rms, norm(&perp) / rms, sine]);
+        }
+    }
+    let error: Vec<f64> = rows.iter().map(|r| r[0]).collect();
+    let over = error.iter().filter(|e| **e > 1e-5).count();
+    eprintln!("{} unflagged cases, {over} with error > 1e-5", rows.len());
+    for (k, name) in ["probe", "|r1|/rms", "|r2 perp|/rms", "sine"]
+        .iter()
+        .enumerate()
+    {
+        let p: Vec<f64> = rows.iter().map(|r| r[k + 1]).collect();
+        // Suspicious: a large probe error, or small norms / sine.
+        let mut order: Vec<usize> = (0..rows.len()).collect();
+        order.sort_by(|&i, &j| {
+            if k == 0 {
+                p[j].total_cmp(&p[i])
+            } else {
+                p[i].total_cmp(&p[j])
+            }
+        });
+        let kept = &order[rows.len() / 10..];
+        let worst = kept.iter().map(|&i| error[i]).fold(0.0, f64::max);
+        let left = kept.iter().filter(|&&i| error[i] > 1e-5).count();
+        eprintln!(
+            "{name:>14}: rank correlation {:+.2}; flagging 10%: worst unflagged {worst:.2e}, \
+             {left} unflagged > 1e-5",
+            spearman(&p, &error)
+        );
+        assert!(left > 0, "{name} would separate the frames above 1e-5");
+    }
+    assert!(
+        rows.len() > 900 && over > 0,
+        "{} cases, {over} over 1e-5",
+        rows.len()
+    );
 }
