@@ -234,27 +234,11 @@ fn decentre_f64(cloud: &[[f64; 3]]) -> Result<(Vec3, Vec<[f64; 3]>), EstimateErr
     Ok((mean, d))
 }
 
-/// The f64 mean and the decentred cloud (f64).
+/// The f64 mean and the decentred cloud (f64) of an f32 cloud: [`decentre_f64`] of its
+/// (exact) widening.
 fn decentre(cloud: &[[f32; 3]]) -> Result<(Vec3, Vec<[f64; 3]>), EstimateError> {
-    if cloud.is_empty() {
-        return Err(EstimateError::Empty);
-    }
-    let mut sum = [0f64; 3];
-    for (i, p) in cloud.iter().enumerate() {
-        if !p.iter().all(|v| v.is_finite()) {
-            return Err(EstimateError::NonFinite(i));
-        }
-        for (s, &v) in sum.iter_mut().zip(p) {
-            *s += f64::from(v);
-        }
-    }
-    let n = cloud.len() as f64;
-    let mean = sum.map(|s| s / n);
-    let d = cloud
-        .iter()
-        .map(|p| std::array::from_fn(|a| f64::from(p[a]) - mean[a]))
-        .collect();
-    Ok((mean, d))
+    let wide: Vec<[f64; 3]> = cloud.iter().map(|p| p.map(f64::from)).collect();
+    decentre_f64(&wide)
 }
 
 /// The k nearest neighbours of every point (`N * k`) and the smallest gap between a point's

@@ -575,14 +575,7 @@ fn summary_counts_canonical_flags() {
     let mut cols: Vec<ArrayRef> = batch.columns().to_vec();
     cols[i] = Arc::new(UInt8Array::from(flags.clone()));
     let edited = RecordBatch::try_new(batch.schema(), cols).unwrap();
-    let mut w = parquet::arrow::ArrowWriter::try_new(
-        std::fs::File::create(&file).unwrap(),
-        edited.schema(),
-        None,
-    )
-    .unwrap();
-    w.write(&edited).unwrap();
-    w.close().unwrap();
+    write_parquet(&file, &edited);
 
     let s2 = summarize(&Dataset::open(&copy).unwrap()).unwrap();
     let c2 = s2.canon.clone().unwrap();
@@ -1044,14 +1037,7 @@ fn a_nan_in_the_data_is_named() {
     let mut cols: Vec<ArrayRef> = batch.columns().to_vec();
     cols[i] = Arc::new(arrow::array::Float32Array::from(ts));
     let edited = RecordBatch::try_new(batch.schema(), cols).unwrap();
-    let mut w = parquet::arrow::ArrowWriter::try_new(
-        std::fs::File::create(&file).unwrap(),
-        edited.schema(),
-        None,
-    )
-    .unwrap();
-    w.write(&edited).unwrap();
-    w.close().unwrap();
+    write_parquet(&file, &edited);
     let err = summarize(&Dataset::open(&copy).unwrap()).unwrap_err();
     assert!(
         matches!(&err, InspectError::Stats { column, dim: 0, .. } if column == "timestamp"),
@@ -1065,4 +1051,16 @@ fn a_nan_in_the_data_is_named() {
     );
     assert!(rows[0]["timestamp"].is_null(), "NaN prints as null in JSON");
     std::fs::remove_dir_all(&copy).unwrap();
+}
+
+/// Writes `batch` as the whole parquet file `path` (tests that edit a column of a data file).
+fn write_parquet(path: &Path, batch: &RecordBatch) {
+    let mut w = parquet::arrow::ArrowWriter::try_new(
+        std::fs::File::create(path).unwrap(),
+        batch.schema(),
+        None,
+    )
+    .unwrap();
+    w.write(batch).unwrap();
+    w.close().unwrap();
 }
