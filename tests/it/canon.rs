@@ -14,7 +14,7 @@ use canopy::canon::canonicalize::{
     action_to_base, canonical_action, canonical_points, canonical_state, points_to_base,
     relative_to_base, relative_to_canonical, state_to_base, to_canonical_point,
 };
-use canopy::canon::knn::{CHUNKS_MAX_POINTS, knn, knn_chunks, knn_exact, knn_tree};
+use canopy::canon::knn::{CHUNKS_MAX_POINTS, knn, knn_chunks, knn_exact, knn_tree, knn_with_stats};
 use canopy::canon::none::NoneEstimator;
 use canopy::canon::pca::PcaEstimator;
 use canopy::canon::planar::{PlanarPcaEstimator, So2};
@@ -589,6 +589,7 @@ fn tie_cloud(rng: &mut ChaCha8Rng, n: usize) -> Vec<[f32; 3]> {
 #[test]
 fn knn_is_the_definition_on_every_path() {
     let mut r = rng(8);
+    let (mut eligible, mut in_registers) = (0, 0);
     for case in 0..CASES {
         // Mostly small clouds (chunks), some past CHUNKS_MAX_POINTS (the tree).
         let n = if case % 50 == 0 {
@@ -603,7 +604,13 @@ fn knn_is_the_definition_on_every_path() {
             _ => tie_cloud(&mut r, n),
         };
         let want = knn_exact(&c, q).unwrap();
-        assert_eq!(knn(&c, q).unwrap(), want, "case {case}: n {n} q {q}");
+        let (got, stats) = knn_with_stats(&c, q).unwrap();
+        assert_eq!(got, want, "case {case}: n {n} q {q}");
+        if case % 3 != 2 && n <= CHUNKS_MAX_POINTS && q <= 15 {
+            // Clouds without grid ties: the AVX-512 path should answer nearly every query.
+            eligible += n;
+            in_registers += stats.chunks_avx512;
+        }
         if n <= 400 || case % 100 == 0 {
             assert_eq!(knn_chunks(&c, q).unwrap(), want, "chunks, case {case}");
             assert_eq!(knn_tree(&c, q).unwrap().0, want, "tree, case {case}");
@@ -615,6 +622,29 @@ fn knn_is_the_definition_on_every_path() {
             assert_eq!(d(row[0]), 0.0);
             assert!(row.windows(2).all(|w| (d(w[0]), w[0]) < (d(w[1]), w[1])));
         }
+    }
+    let share = in_registers as f64 / eligible as f64;
+    if avx512() {
+        assert!(
+            share > 0.9,
+            "AVX-512 path answered {share:.3} of the queries"
+        );
+    } else {
+        assert_eq!(in_registers, 0);
+    }
+}
+
+/// Whether this CPU has what the kNN's AVX-512 path needs.
+fn avx512() -> bool {
+    #[cfg(target_arch = "x86_64")]
+    {
+        std::arch::is_x86_feature_detected!("avx512f")
+            && std::arch::is_x86_feature_detected!("avx512bw")
+            && std::arch::is_x86_feature_detected!("avx512vl")
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    {
+        false
     }
 }
 

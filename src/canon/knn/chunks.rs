@@ -16,6 +16,11 @@
 //!    answer. Otherwise (a near-tie: duplicates, grids) the candidates within `cut(t)`, `t` the
 //!    q-th f32 distance, are re-scored in f64 and sorted by (d, index).
 //!
+//! Where the CPU has AVX-512, a query is first tried whole in registers ([`super::avx512`]): the
+//! points within one threshold, up to 64, sorted there by a bitonic network; steps 1-4 run only
+//! for the few queries it cannot settle (too many or too few points within the threshold after
+//! a few tries, a near-tie, q > 15).
+//!
 //! Rounding: an f32 distance is within `2^-20 · d + 1e-37` of the exact one (six roundings of at
 //! most 2^-24 relative each, plus underflow of at most a few 2^-149 steps), and the f64
 //! distance of the definition within 2^-50 of it; so with `t` the q-th smallest f32 distance,
@@ -29,33 +34,101 @@
 use super::{KnnError, check, dist2};
 use crate::geometry::morton::morton_order;
 
+/// Points per chunk, each chunk with its box: one AVX-512 register, two AVX2 ones.
+pub(super) const CHUNK: usize = 16;
+
 /// `cut(t) = t · CUT_SCALE + CUT_ADD` in f32 is at least the bound of the module doc:
 /// `1 + 2^-17` exceeds `1 + 3 · 2^-20` plus an f32 rounding of the product, and `4e-37`
 /// exceeds twice `1e-37` plus an f32 rounding of the sum.
-const CUT_SCALE: f32 = 1.0 + 1.0 / 131072.0;
-const CUT_ADD: f32 = 4e-37;
+pub(super) const CUT_SCALE: f32 = 1.0 + 1.0 / 131072.0;
+pub(super) const CUT_ADD: f32 = 4e-37;
 
 /// The f32 distance up to which a point may still be among the q nearest, when the q-th
 /// smallest f32 distance is `t` (module doc). Monotone in `t`; +inf stays +inf.
 #[inline(always)]
-fn cut(t: f32) -> f32 {
+pub(super) fn cut(t: f32) -> f32 {
     t * CUT_SCALE + CUT_ADD
 }
 
-/// The points in Morton order as padded structure of arrays (padding at x = NaN: its distance
-/// is NaN, which no threshold test keeps). Consecutive queries are then close, so that the
-/// previous query's q-th distance is a good guess for the next.
-struct Soa {
-    x: Vec<f32>,
-    y: Vec<f32>,
-    z: Vec<f32>,
-    /// The original index of each position.
-    index: Vec<u16>,
-    /// Per chunk of 8 positions, its box: `[lo x, lo y, lo z, hi x, hi y, hi z]`, each padded
-    /// to a multiple of 8 chunks with empty boxes (lo = +inf, hi = -inf).
-    boxes: [Vec<f32>; 6],
+/// The points in Morton order as structure of arrays padded to whole chunks (padding at x =
+/// NaN: its distance is NaN, which no threshold test keeps). Consecutive queries are then
+/// close, so that the previous query's q-th distance is a good guess for the next.
+pub(super) struct Soa {
+    pub(super) x: Vec<f32>,
+    pub(super) y: Vec<f32>,
+    pub(super) z: Vec<f32>,
+    /// The original index of each position (padding 0).
+    pub(super) index: Vec<u16>,
+    /// Per chunk, its box: `[lo x, lo y, lo z, hi x, hi y, hi z]`, each padded to a multiple
+    /// of 16 chunks with empty boxes (lo = +inf, hi = -inf), whose distance is +inf.
+    pub(super) boxes: [Vec<f32>; 6],
     /// Chunks holding points.
     chunks: usize,
+    /// Sum of the squared extents of the cloud's bounding box.
+    diagonal2: f32,
+}
+
+impl Soa {
+    fn new(points: &[[f32; 3]]) -> Soa {
+        let n = points.len();
+        let padded = n.div_ceil(CHUNK) * CHUNK;
+        let order = morton_order(points);
+        let mut x = Vec::with_capacity(padded);
+        let mut y = Vec::with_capacity(padded);
+        let mut z = Vec::with_capacity(padded);
+        let mut index = Vec::with_capacity(padded);
+        for &i in &order {
+            let p = points[i as usize];
+            x.push(p[0]);
+            y.push(p[1]);
+            z.push(p[2]);
+            // `check` bounds n by u16::MAX + 1, so every index fits u16.
+            index.push(i as u16);
+        }
+        x.resize(padded, f32::NAN);
+        y.resize(padded, 0.0);
+        z.resize(padded, 0.0);
+        index.resize(padded, 0);
+        let chunks = padded / CHUNK;
+        let mut boxes: [Vec<f32>; 6] = [0; 6].map(|k| {
+            let empty = if k < 3 {
+                f32::INFINITY
+            } else {
+                f32::NEG_INFINITY
+            };
+            vec![empty; chunks.div_ceil(16) * 16]
+        });
+        for (k, col) in [&x, &y, &z].into_iter().enumerate() {
+            for (c, chunk) in col[..n].chunks(CHUNK).enumerate() {
+                let (lo, hi) = chunk
+                    .iter()
+                    .fold((f32::INFINITY, f32::NEG_INFINITY), |(lo, hi), &v| {
+                        (if v < lo { v } else { lo }, if v > hi { v } else { hi })
+                    });
+                boxes[k][c] = lo;
+                boxes[k + 3][c] = hi;
+            }
+        }
+        let extent = |k: usize| {
+            let lo = boxes[k][..chunks]
+                .iter()
+                .fold(f32::INFINITY, |a, &v| a.min(v));
+            let hi = boxes[k + 3][..chunks]
+                .iter()
+                .fold(f32::NEG_INFINITY, |a, &v| a.max(v));
+            f64::from(hi) - f64::from(lo)
+        };
+        let diagonal2 = (0..3).map(|k| extent(k).powi(2)).sum::<f64>() as f32;
+        Soa {
+            x,
+            y,
+            z,
+            index,
+            boxes,
+            chunks,
+            diagonal2,
+        }
+    }
 }
 
 /// The f32 squared distance from `p` to a box: per axis the gap `lo - v` or `v - hi` clamped
@@ -95,7 +168,7 @@ fn gather_generic(s: &Soa, p: [f32; 3], tau: &[f32; 4], keep: f32, kept: &mut Ke
         if box_dist(b, p) > keep {
             continue;
         }
-        for at in c * 8..c * 8 + 8 {
+        for at in c * CHUNK..c * CHUNK + CHUNK {
             let (dx, dy, dz) = (s.x[at] - p[0], s.y[at] - p[1], s.z[at] - p[2]);
             let v = dx * dx + dy * dy + dz * dz;
             kept.keys[m] = key(v, at as u32);
@@ -182,50 +255,53 @@ fn gather_avx2(s: &Soa, p: [f32; 3], tau: &[f32; 4], keep: f32, kept: &mut Kept)
             if c >= s.chunks {
                 break;
             }
-            let at = c * 8..c * 8 + 8;
-            // SAFETY: positions are padded to a multiple of 8: each range holds 8 f32.
-            let (x, y, z) = unsafe {
-                (
-                    _mm256_loadu_ps(s.x[at.clone()].as_ptr()),
-                    _mm256_loadu_ps(s.y[at.clone()].as_ptr()),
-                    _mm256_loadu_ps(s.z[at].as_ptr()),
-                )
-            };
-            let (dx, dy, dz) = (
-                _mm256_sub_ps(x, px),
-                _mm256_sub_ps(y, py),
-                _mm256_sub_ps(z, pz),
-            );
-            let xy = _mm256_add_ps(_mm256_mul_ps(dx, dx), _mm256_mul_ps(dy, dy));
-            let d = _mm256_add_ps(xy, _mm256_mul_ps(dz, dz));
-            let mask = _mm256_movemask_ps(_mm256_cmp_ps::<_CMP_LE_OQ>(d, k)) as usize;
-            // SAFETY: COMPRESS rows are 8 u32 (one unaligned 256-bit load).
-            let perm =
-                unsafe { _mm256_loadu_si256(COMPRESS[mask & 255].as_ptr().cast::<__m256i>()) };
-            let base = _mm256_add_epi32(lanes, _mm256_set1_epi32((c * 8) as i32));
-            let pos = _mm256_permutevar8x32_epi32(base, perm);
-            let bits = _mm256_castps_si256(_mm256_permutevar8x32_ps(d, perm));
-            // Keys `bits << 32 | pos`, lanes 0-3 then 4-7.
-            let keys = |pos: __m128i, bits: __m128i| {
-                _mm256_or_si256(
-                    _mm256_cvtepu32_epi64(pos),
-                    _mm256_slli_epi64::<32>(_mm256_cvtepu32_epi64(bits)),
-                )
-            };
-            let low = keys(_mm256_castsi256_si128(pos), _mm256_castsi256_si128(bits));
-            let high = keys(
-                _mm256_extracti128_si256::<1>(pos),
-                _mm256_extracti128_si256::<1>(bits),
-            );
-            let dst = &mut kept.keys[m..m + 8];
-            // SAFETY: `dst` is 8 u64 long (room for every position plus 8): two 256-bit stores.
-            unsafe {
-                _mm256_storeu_si256(dst.as_mut_ptr().cast::<__m256i>(), low);
-                _mm256_storeu_si256(dst.as_mut_ptr().add(4).cast::<__m256i>(), high);
-            }
-            m += mask.count_ones() as usize;
-            for (w, t) in within.iter_mut().zip(t) {
-                *w += (_mm256_movemask_ps(_mm256_cmp_ps::<_CMP_LE_OQ>(d, t)) as u32).count_ones();
+            // Two halves of 8.
+            for o in [c * CHUNK, c * CHUNK + 8] {
+                // SAFETY: positions are padded to whole chunks: each range holds 8 f32.
+                let (x, y, z) = unsafe {
+                    (
+                        _mm256_loadu_ps(s.x[o..o + 8].as_ptr()),
+                        _mm256_loadu_ps(s.y[o..o + 8].as_ptr()),
+                        _mm256_loadu_ps(s.z[o..o + 8].as_ptr()),
+                    )
+                };
+                let (dx, dy, dz) = (
+                    _mm256_sub_ps(x, px),
+                    _mm256_sub_ps(y, py),
+                    _mm256_sub_ps(z, pz),
+                );
+                let xy = _mm256_add_ps(_mm256_mul_ps(dx, dx), _mm256_mul_ps(dy, dy));
+                let d = _mm256_add_ps(xy, _mm256_mul_ps(dz, dz));
+                let mask = _mm256_movemask_ps(_mm256_cmp_ps::<_CMP_LE_OQ>(d, k)) as usize;
+                // SAFETY: COMPRESS rows are 8 u32 (one unaligned 256-bit load).
+                let perm =
+                    unsafe { _mm256_loadu_si256(COMPRESS[mask & 255].as_ptr().cast::<__m256i>()) };
+                let base = _mm256_add_epi32(lanes, _mm256_set1_epi32(o as i32));
+                let pos = _mm256_permutevar8x32_epi32(base, perm);
+                let bits = _mm256_castps_si256(_mm256_permutevar8x32_ps(d, perm));
+                // Keys `bits << 32 | pos`, lanes 0-3 then 4-7.
+                let keys = |pos: __m128i, bits: __m128i| {
+                    _mm256_or_si256(
+                        _mm256_cvtepu32_epi64(pos),
+                        _mm256_slli_epi64::<32>(_mm256_cvtepu32_epi64(bits)),
+                    )
+                };
+                let low = keys(_mm256_castsi256_si128(pos), _mm256_castsi256_si128(bits));
+                let high = keys(
+                    _mm256_extracti128_si256::<1>(pos),
+                    _mm256_extracti128_si256::<1>(bits),
+                );
+                let dst = &mut kept.keys[m..m + 8];
+                // SAFETY: `dst` is 8 u64 long (room for every position plus 8): two 256-bit stores.
+                unsafe {
+                    _mm256_storeu_si256(dst.as_mut_ptr().cast::<__m256i>(), low);
+                    _mm256_storeu_si256(dst.as_mut_ptr().add(4).cast::<__m256i>(), high);
+                }
+                m += mask.count_ones() as usize;
+                for (w, t) in within.iter_mut().zip(t) {
+                    *w +=
+                        (_mm256_movemask_ps(_mm256_cmp_ps::<_CMP_LE_OQ>(d, t)) as u32).count_ones();
+                }
             }
         }
     }
@@ -256,139 +332,139 @@ fn key(d: f32, pos: u32) -> u64 {
 /// The kNN by per-query SIMD passes (see the module doc); any size up to
 /// [`super::MAX_POINTS`], O(N²): best for a few hundred points.
 pub fn knn_chunks(points: &[[f32; 3]], q: usize) -> Result<Vec<u16>, KnnError> {
-    knn_chunks_with(points, q, pick_gather())
+    knn_chunks_counted(points, q).map(|(v, _)| v)
 }
 
-/// [`knn_chunks`] with a given gather (tests run both on the same clouds).
-fn knn_chunks_with(points: &[[f32; 3]], q: usize, gather: GatherFn) -> Result<Vec<u16>, KnnError> {
+/// [`knn_chunks`] without the AVX-512 path: what a CPU without AVX-512 runs (benches compare
+/// the two on one machine).
+pub fn knn_chunks_general(points: &[[f32; 3]], q: usize) -> Result<Vec<u16>, KnnError> {
+    knn_chunks_with(points, q, pick_gather(), false).map(|(v, _)| v)
+}
+
+/// [`knn_chunks`], with the number of queries answered whole in AVX-512 registers.
+pub(super) fn knn_chunks_counted(
+    points: &[[f32; 3]],
+    q: usize,
+) -> Result<(Vec<u16>, usize), KnnError> {
+    knn_chunks_with(points, q, pick_gather(), super::avx512::available())
+}
+
+/// The candidates of the general path and its buffers (allocated at its first query).
+struct General {
+    kept: Kept,
+    cand: Vec<u64>,
+    best: Vec<(f64, u16)>,
+}
+
+/// [`knn_chunks`] with a given gather, and the AVX-512 path or not (tests run every
+/// combination on the same clouds).
+fn knn_chunks_with(
+    points: &[[f32; 3]],
+    q: usize,
+    gather: GatherFn,
+    avx512: bool,
+) -> Result<(Vec<u16>, usize), KnnError> {
     check(points, q)?;
     let n = points.len();
-    let padded = n.div_ceil(8) * 8;
-    let order = morton_order(points);
-    let column = |k: usize, pad: f32| -> Vec<f32> {
-        let mut v: Vec<f32> = order.iter().map(|&i| points[i as usize][k]).collect();
-        v.resize(padded, pad);
-        v
-    };
-    let (x, y, z) = (column(0, f32::NAN), column(1, 0.0), column(2, 0.0));
-    let chunks = padded / 8;
-    let mut boxes: [Vec<f32>; 6] = [0; 6].map(|k| {
-        let empty = if k < 3 {
-            f32::INFINITY
-        } else {
-            f32::NEG_INFINITY
-        };
-        vec![empty; chunks.div_ceil(8) * 8]
-    });
-    for (k, col) in [&x, &y, &z].into_iter().enumerate() {
-        for (c, chunk) in col.chunks_exact(8).enumerate() {
-            // f32::min / max skip the NaN padding.
-            boxes[k][c] = chunk.iter().fold(f32::INFINITY, |a, &v| a.min(v));
-            boxes[k + 3][c] = chunk.iter().fold(f32::NEG_INFINITY, |a, &v| a.max(v));
-        }
-    }
-    let soa = Soa {
-        x,
-        y,
-        z,
-        // `check` bounds n by u16::MAX + 1, so every index fits u16.
-        index: order.iter().map(|&i| i as u16).collect(),
-        boxes,
-        chunks,
-    };
-    let mut kept = Kept {
-        keys: vec![0u64; padded + 8],
-        len: 0,
-        within: [0; 4],
-    };
-    let mut cand = vec![0u64; padded];
-    let mut best: Vec<(f64, u16)> = Vec::with_capacity(q);
+    let soa = Soa::new(points);
     let mut out = vec![0u16; n * q];
+    let mut fast = super::avx512::Buffers::new(soa.x.len());
+    let mut general: Option<General> = None;
+    let mut answered = 0;
     // A density guess for the first query: in a flat cloud the q nearest of n points lie
-    // within about q / n of the mean squared distance to the centroid.
-    let guess = density_guess(points, q);
+    // within about q / n of the bounding box's squared diagonal (0 only when every point is
+    // the same, where the threshold loop needs no guess).
+    let guess = soa.diagonal2 * q as f32 / n as f32;
     let mut prev_t = guess;
-    for (at, &i) in soa.index.iter().enumerate() {
-        let p = [soa.x[at], soa.y[at], soa.z[at]];
-        let mut base = prev_t;
-        let tau = loop {
-            let tau = LADDER.map(|f| base * f);
-            gather(&soa, p, &tau, cut(tau[3]), &mut kept);
-            if let Some(k) = (0..4).find(|&k| kept.within[k] as usize >= q) {
-                break tau[k];
-            }
-            if base == f32::INFINITY {
-                break base;
-            }
-            // Raised (+inf eventually: then every point is kept, and n >= q).
-            base = (base * LADDER[3] * LADDER[3]).max(guess * 1e-4);
-        };
-        // The candidates within the cut of the chosen threshold, branch-free (whether one
-        // passes is a coin flip for the branch predictor): keys order as their distances.
-        let last = key(cut(tau), u32::MAX);
-        let mut m = 0;
-        for &k in &kept.keys[..kept.len] {
-            cand[m] = k;
-            m += usize::from(k <= last);
+    for (at, &i) in soa.index[..n].iter().enumerate() {
+        let row = &mut out[usize::from(i) * q..][..q];
+        if avx512 && let Some(t) = super::avx512::query(&soa, at, prev_t, &mut fast, row) {
+            answered += 1;
+            prev_t = t;
+            continue;
         }
-        let cand = &mut cand[..m];
-        sort_keys(cand);
-        let dist = |k: u64| f32::from_bits((k >> 32) as u32);
-        let t = dist(cand[q - 1]);
-        let row = usize::from(i) * q;
-        // Two f32 distances more than a cut apart are in the same order in f64 (module doc):
-        // when no two of the first q + 1 candidates are closer than that, the f32 order is the
-        // answer. Otherwise (a near-tie) the candidates within the cut of the q-th are
-        // re-scored in f64 and sorted by (d, index).
-        let near_tie = cand
-            .iter()
-            .zip(cand.iter().skip(1))
-            .take(q)
-            .any(|(&a, &b)| dist(b) <= cut(dist(a)));
-        if near_tie {
-            let keep = cut(t);
-            best.clear();
-            for &k in cand.iter() {
-                if dist(k) > keep {
-                    break;
-                }
-                let c = (k & u64::from(u32::MAX)) as usize;
-                best.push((dist2(&p, &[soa.x[c], soa.y[c], soa.z[c]]), soa.index[c]));
-            }
-            insertion_sort(&mut best);
-            for (o, b) in out[row..row + q].iter_mut().zip(&best) {
-                *o = b.1;
-            }
-        } else {
-            for (o, &k) in out[row..row + q].iter_mut().zip(cand.iter()) {
-                *o = soa.index[(k & u64::from(u32::MAX)) as usize];
-            }
-        }
-        prev_t = t;
+        let g = general.get_or_insert_with(|| General {
+            kept: Kept {
+                keys: vec![0u64; soa.x.len() + 8],
+                len: 0,
+                within: [0; 4],
+            },
+            cand: vec![0u64; soa.x.len()],
+            best: Vec::with_capacity(q),
+        });
+        prev_t = general_query(&soa, at, prev_t, guess, gather, g, row);
     }
-    Ok(out)
+    Ok((out, answered))
 }
 
-/// `q / n` times the mean f32 squared distance of the points to their centroid (0 for a cloud
-/// of one repeated point, which the threshold loop then needs no guess for).
-fn density_guess(points: &[[f32; 3]], q: usize) -> f32 {
-    let n = points.len() as f64;
-    let mut m = [0f64; 3];
-    for p in points {
-        for k in 0..3 {
-            m[k] += f64::from(p[k]) / n;
+/// One query by steps 1-4 of the module doc; returns its q-th f32 distance.
+fn general_query(
+    soa: &Soa,
+    at: usize,
+    prev_t: f32,
+    guess: f32,
+    gather: GatherFn,
+    g: &mut General,
+    row: &mut [u16],
+) -> f32 {
+    let q = row.len();
+    let p = [soa.x[at], soa.y[at], soa.z[at]];
+    let kept = &mut g.kept;
+    let mut base = prev_t;
+    let tau = loop {
+        let tau = LADDER.map(|f| base * f);
+        gather(soa, p, &tau, cut(tau[3]), kept);
+        if let Some(k) = (0..4).find(|&k| kept.within[k] as usize >= q) {
+            break tau[k];
+        }
+        if base == f32::INFINITY {
+            break base;
+        }
+        // Raised (+inf eventually: then every point is kept, and n >= q).
+        base = (base * LADDER[3] * LADDER[3]).max(guess * 1e-4);
+    };
+    // The candidates within the cut of the chosen threshold, branch-free (whether one
+    // passes is a coin flip for the branch predictor): keys order as their distances.
+    let last = key(cut(tau), u32::MAX);
+    let mut m = 0;
+    for &k in &kept.keys[..kept.len] {
+        g.cand[m] = k;
+        m += usize::from(k <= last);
+    }
+    let cand = &mut g.cand[..m];
+    sort_keys(cand);
+    let dist = |k: u64| f32::from_bits((k >> 32) as u32);
+    let t = dist(cand[q - 1]);
+    // Two f32 distances more than a cut apart are in the same order in f64 (module doc):
+    // when no two of the first q + 1 candidates are closer than that, the f32 order is the
+    // answer. Otherwise (a near-tie) the candidates within the cut of the q-th are
+    // re-scored in f64 and sorted by (d, index).
+    let near_tie = cand
+        .iter()
+        .zip(cand.iter().skip(1))
+        .take(q)
+        .any(|(&a, &b)| dist(b) <= cut(dist(a)));
+    if near_tie {
+        let keep = cut(t);
+        let best = &mut g.best;
+        best.clear();
+        for &k in cand.iter() {
+            if dist(k) > keep {
+                break;
+            }
+            let c = (k & u64::from(u32::MAX)) as usize;
+            best.push((dist2(&p, &[soa.x[c], soa.y[c], soa.z[c]]), soa.index[c]));
+        }
+        insertion_sort(best);
+        for (o, b) in row.iter_mut().zip(best.iter()) {
+            *o = b.1;
+        }
+    } else {
+        for (o, &k) in row.iter_mut().zip(cand.iter()) {
+            *o = soa.index[(k & u64::from(u32::MAX)) as usize];
         }
     }
-    let spread: f64 = points
-        .iter()
-        .map(|p| {
-            (0..3)
-                .map(|k| (f64::from(p[k]) - m[k]).powi(2))
-                .sum::<f64>()
-        })
-        .sum::<f64>()
-        / n;
-    (spread * q as f64 / n) as f32
+    t
 }
 
 /// Sorts candidate keys: up to 16 (nine queries in ten) with a sorting network, more with the
@@ -441,10 +517,11 @@ mod tests {
     use super::*;
     use crate::canon::knn::knn_exact;
 
-    /// Both gathers (the plain one runs where AVX2 does not) give the definition's answer, on
-    /// clouds with near-ties, duplicates, and sizes that are not multiples of 8.
+    /// Every way of answering (the plain gather runs where AVX2 does not, the general path
+    /// where AVX-512 does not) gives the definition's answer, on clouds with near-ties,
+    /// duplicates, and sizes that are not multiples of a chunk.
     #[test]
-    fn both_gathers_give_the_definition() {
+    fn every_path_gives_the_definition() {
         let mut h = 0x9e37_79b9_7f4a_7c15u64;
         let mut next = || {
             h ^= h << 13;
@@ -452,21 +529,25 @@ mod tests {
             h ^= h << 17;
             (h >> 40) as f32 / (1u64 << 24) as f32
         };
-        for n in [1usize, 7, 8, 9, 63, 200, 257] {
+        let avx512 = crate::canon::knn::avx512::available();
+        for n in [1usize, 7, 8, 9, 16, 17, 63, 200, 257, 1000] {
             let mut pts: Vec<[f32; 3]> = (0..n)
                 .map(|_| [next(), next() * 0.5, next() * 0.01])
                 .collect();
             for k in (0..n).step_by(11) {
                 pts[k] = pts[k / 2];
             }
-            for q in [1, n.min(10), n] {
+            for q in [1, n.min(10), n.min(15), n.min(16), n] {
                 let want = knn_exact(&pts, q).unwrap();
-                assert_eq!(
-                    knn_chunks_with(&pts, q, gather_generic).unwrap(),
-                    want,
-                    "n {n} q {q}"
-                );
-                assert_eq!(knn_chunks(&pts, q).unwrap(), want, "n {n} q {q}");
+                for (gather, fast) in [
+                    (gather_generic as GatherFn, false),
+                    (pick_gather(), false),
+                    (pick_gather(), avx512),
+                ] {
+                    let (got, answered) = knn_chunks_with(&pts, q, gather, fast).unwrap();
+                    assert_eq!(got, want, "n {n} q {q} fast {fast}");
+                    assert!(fast || answered == 0);
+                }
             }
         }
     }
