@@ -22,7 +22,7 @@ use std::time::Instant;
 
 use canopy::canon::FrameEstimator;
 use canopy::canon::canonicalize::canonical_points_into;
-use canopy::canon::knn::{dist2, knn, knn_chunks, knn_chunks_general, knn_tree};
+use canopy::canon::knn::{dist2, knn, knn_chunks, knn_chunks_general, knn_tree, knn_with_stats};
 use canopy::canon::pca::PcaEstimator;
 use canopy::geometry::sample::{random_rotation, uniform};
 use canopy::geometry::{Mat3, Vec3, mat3_mul_vec, rz, vec3_add};
@@ -175,6 +175,8 @@ struct Ours {
     flags: Vec<u8>,
     canonical: Vec<Vec<[f32; 3]>>,
     neighbors: Vec<Vec<u16>>,
+    /// Queries answered whole in AVX-512 registers.
+    in_registers: usize,
 }
 
 fn ours(clouds: &[Vec<[f32; 3]>]) -> Result<Ours, Error> {
@@ -184,12 +186,15 @@ fn ours(clouds: &[Vec<[f32; 3]>]) -> Result<Ours, Error> {
         flags: Vec::new(),
         canonical: Vec::new(),
         neighbors: Vec::new(),
+        in_registers: 0,
     };
     for c in clouds {
         let f = pca.estimate_one(c)?;
         let mut canon = Vec::with_capacity(N);
         canonical_points_into(&f, c, &mut canon);
-        o.neighbors.push(knn(&canon, Q)?);
+        let (nn, stats) = knn_with_stats(&canon, Q)?;
+        o.neighbors.push(nn);
+        o.in_registers += stats.chunks_avx512;
         o.rotations.push(f.rotation);
         o.flags.push(f.flags);
         o.canonical.push(canon);
@@ -425,6 +430,11 @@ fn main() -> Result<(), Error> {
                 "agreement: rotations max |dR| {worst:.1e} over {} unflagged frames ({flagged} flagged); \
                  {differ} neighbour entries differ, {bad} of them not swaps of equal distances",
                 FRAMES - flagged
+            );
+            println!(
+                "kNN queries answered whole in AVX-512 registers: {} of {}",
+                o.in_registers,
+                FRAMES * N
             );
             if bad > 0 || worst > 1e-9 {
                 return Err("canopy and the reference disagree".into());

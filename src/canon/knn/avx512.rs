@@ -72,7 +72,7 @@ pub(super) fn available() -> bool {
 }
 
 /// The neighbours of the point at position `at` into `row` (q = `row.len()`) and its q-th f32
-/// distance, or `None` (row untouched or partly written) when the general path must answer.
+/// distance, or `None` (row untouched) when the general path must answer.
 /// Only where [`available`].
 pub(super) fn query(
     s: &Soa,

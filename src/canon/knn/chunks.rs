@@ -1,10 +1,10 @@
 //! The kNN of clouds of up to a few thousand points: per query, f32 distances in SIMD over the
-//! chunks of 8 points near it keep a handful of candidates, and their f32 order is the answer
+//! chunks of 16 points near it keep a handful of candidates, and their f32 order is the answer
 //! unless two of them are too close to call, when f64 decides (the definition in the parent
 //! module). For such sizes a flat pass with box pruning beats a tree, whose branches and
 //! bookkeeping per query cost more than the distances they save.
 //!
-//! The points are in Morton order, in chunks of 8 consecutive positions with their boxes. Per
+//! The points are in Morton order, in chunks of 16 consecutive positions with their boxes. Per
 //! query, in that order (so that consecutive queries are close):
 //! 1. thresholds `τ_k = LADDER[k] · t'`, `t'` the previous query's q-th f32 distance;
 //! 2. every chunk whose box is within `cut(τ_3)` (below): its f32 distances `(dx² + dy²) + dz²`,
@@ -233,7 +233,7 @@ fn gather_avx2(s: &Soa, p: [f32; 3], tau: &[f32; 4], keep: f32, kept: &mut Kept)
     for g in 0..lx.len() / 8 {
         // Eight boxes at a time; `box_dist` lane by lane.
         let at = g * 8..g * 8 + 8;
-        // SAFETY: the box arrays are padded to a multiple of 8: each range holds 8 f32.
+        // SAFETY: the box arrays are padded to a multiple of 16: each range holds 8 f32.
         let load = |v: &[f32]| unsafe { _mm256_loadu_ps(v[at.clone()].as_ptr()) };
         let gap = |lo, hi, v| {
             _mm256_max_ps(
