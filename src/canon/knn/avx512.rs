@@ -17,10 +17,10 @@
 //! the 6 low bits of a non-negative float lowers it and setting them raises it, so with `a` and
 //! `b` the keys at sorted places i and i + 1, `b & !63 > cut(a | 63)` gives
 //! `d_b > cut(d_a)` for the distances themselves: sorted places 0..=q hold increasing
-//! distances, each more than a cut above the one before, and everything after place q is at
-//! least as far as place q. Hence the first q are the q smallest in f32, and in f64 in the same
-//! order (a cut apart). A point not kept has `d > keep >= cut(t) >= cut(d_(q-1))`, so it is
-//! farther in f64 too.
+//! distances, each more than a cut above the one before, and a key after place q is at least
+//! place q's, so its distance exceeds `cut(d_(q-1))` too. Hence the first q are the q smallest
+//! in f32, and in f64 in the same order (a cut apart). A point not kept has
+//! `d > keep >= cut(t) >= cut(d_(q-1))`, so it is farther in f64 too.
 
 use super::chunks::Soa;
 #[cfg(target_arch = "x86_64")]
