@@ -624,27 +624,13 @@ fn knn_is_the_definition_on_every_path() {
         }
     }
     let share = in_registers as f64 / eligible as f64;
-    if avx512() {
+    if avx512_available() {
         assert!(
             share > 0.9,
             "AVX-512 path answered {share:.3} of the queries"
         );
     } else {
         assert_eq!(in_registers, 0);
-    }
-}
-
-/// Whether this CPU has what the kNN's AVX-512 path needs.
-fn avx512() -> bool {
-    #[cfg(target_arch = "x86_64")]
-    {
-        std::arch::is_x86_feature_detected!("avx512f")
-            && std::arch::is_x86_feature_detected!("avx512bw")
-            && std::arch::is_x86_feature_detected!("avx512vl")
-    }
-    #[cfg(not(target_arch = "x86_64"))]
-    {
-        false
     }
 }
 

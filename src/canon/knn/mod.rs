@@ -67,6 +67,11 @@ pub struct KnnStats {
     pub exact_scans: usize,
 }
 
+/// Whether this CPU answers kNN queries in AVX-512 registers ([`KnnStats::chunks_avx512`]).
+pub fn avx512_available() -> bool {
+    avx512::available()
+}
+
 /// The neighbours of every point: `N * q` indices, row i = point i's neighbours.
 pub fn knn(points: &[[f32; 3]], q: usize) -> Result<Vec<u16>, KnnError> {
     knn_with_stats(points, q).map(|(v, _)| v)
