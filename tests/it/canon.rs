@@ -14,7 +14,9 @@ use canopy::canon::canonicalize::{
     action_to_base, canonical_action, canonical_points, canonical_state, points_to_base,
     relative_to_base, relative_to_canonical, state_to_base, to_canonical_point,
 };
-use canopy::canon::knn::{CHUNKS_MAX_POINTS, knn, knn_chunks, knn_exact, knn_tree, knn_with_stats};
+use canopy::canon::knn::{
+    CHUNKS_MAX_POINTS, avx512_available, knn, knn_chunks, knn_exact, knn_tree, knn_with_stats,
+};
 use canopy::canon::none::NoneEstimator;
 use canopy::canon::pca::PcaEstimator;
 use canopy::canon::planar::{PlanarPcaEstimator, So2};
