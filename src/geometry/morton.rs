@@ -1,6 +1,6 @@
 //! Point order along a Morton (Z-order) curve over the points' bounding box: nearby points get
 //! nearby positions, so that runs of consecutive points make compact boxes (the FPS tree's
-//! leaves, the kNN's blocks) and consecutive queries are close to each other.
+//! leaves, the kNN's chunks) and consecutive queries are close to each other.
 
 /// Bits per axis of the Morton code: a 2^8 grid over the bounding box, cells much smaller than
 /// the spacing of a few hundred points.

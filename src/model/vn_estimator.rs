@@ -119,42 +119,25 @@ impl VnFrameEstimator {
     /// Means, network vectors and kNN gaps of a batch of clouds (any sizes; runs of equally
     /// sized clouds share a forward pass).
     pub fn outputs(&self, clouds: &[&[[f32; 3]]]) -> Result<Vec<VnOutput>, EstimateError> {
-        let mut out = Vec::with_capacity(clouds.len());
-        let mut start = 0;
-        while let Some(first) = clouds.get(start) {
-            let n = first.len();
-            let mut end = start + 1;
-            while end - start < self.max_batch && clouds.get(end).is_some_and(|c| c.len() == n) {
-                end += 1;
-            }
-            out.extend(self.run(&clouds[start..end])?);
-            start = end;
-        }
-        Ok(out)
+        let k = self.model.k;
+        self.forward_runs(clouds.iter().map(|c| c.len()), |i| {
+            let (mean, decentred) = decentre(clouds[i])?;
+            let (nn, gap) = neighbors_and_gap(clouds[i], k)?;
+            Ok((mean, decentred, nn, gap))
+        })
     }
 
     /// [`Self::outputs`] of clouds given in f64 (the network sees them unrounded; the kNN, which
     /// the definition computes on f32 points, is taken of their f32 rounding). For checks of
     /// the network's equivariance free of input rounding: the canon stage's clouds are f32.
     pub fn outputs_f64(&self, clouds: &[&[[f64; 3]]]) -> Result<Vec<VnOutput>, EstimateError> {
-        let mut out = Vec::with_capacity(clouds.len());
-        for batch in clouds.chunks(self.max_batch) {
-            let mut prepared = Vec::with_capacity(batch.len());
-            for cloud in batch {
-                let rounded: Vec<[f32; 3]> = cloud.iter().map(|p| p.map(|v| v as f32)).collect();
-                let (mean, decentred) = decentre_f64(cloud)?;
-                let (nn, gap) = neighbors_and_gap(&rounded, self.model.k)?;
-                prepared.push((mean, decentred, nn, gap));
-            }
-            if prepared.windows(2).any(|w| w[0].1.len() != w[1].1.len()) {
-                for p in prepared {
-                    out.extend(self.forward(vec![p])?);
-                }
-            } else {
-                out.extend(self.forward(prepared)?);
-            }
-        }
-        Ok(out)
+        let k = self.model.k;
+        self.forward_runs(clouds.iter().map(|c| c.len()), |i| {
+            let rounded: Vec<[f32; 3]> = clouds[i].iter().map(|p| p.map(|v| v as f32)).collect();
+            let (mean, decentred) = decentre_f64(clouds[i])?;
+            let (nn, gap) = neighbors_and_gap(&rounded, k)?;
+            Ok((mean, decentred, nn, gap))
+        })
     }
 
     /// The frames of [`Self::outputs_f64`].
@@ -165,16 +148,28 @@ impl VnFrameEstimator {
         Ok(self.outputs_f64(clouds)?.iter().map(frame_of).collect())
     }
 
-    /// One forward pass over equally sized clouds.
-    fn run(&self, clouds: &[&[[f32; 3]]]) -> Result<Vec<VnOutput>, EstimateError> {
-        let k = self.model.k;
-        let mut prepared = Vec::with_capacity(clouds.len());
-        for cloud in clouds {
-            let (mean, d) = decentre(cloud)?;
-            let (nn, gap) = neighbors_and_gap(cloud, k)?;
-            prepared.push((mean, d, nn, gap));
+    /// Clouds of the given sizes, prepared by `prepare(i)` and run through the network in runs
+    /// of equal size, at most `max_batch` per pass.
+    fn forward_runs(
+        &self,
+        sizes: impl Iterator<Item = usize>,
+        mut prepare: impl FnMut(usize) -> Result<Prepared, EstimateError>,
+    ) -> Result<Vec<VnOutput>, EstimateError> {
+        let sizes: Vec<usize> = sizes.collect();
+        let mut out = Vec::with_capacity(sizes.len());
+        let mut start = 0;
+        while let Some(&n) = sizes.get(start) {
+            let mut end = start + 1;
+            while end - start < self.max_batch && sizes.get(end) == Some(&n) {
+                end += 1;
+            }
+            let prepared = (start..end)
+                .map(&mut prepare)
+                .collect::<Result<Vec<_>, _>>()?;
+            out.extend(self.forward(prepared)?);
+            start = end;
         }
-        self.forward(prepared)
+        Ok(out)
     }
 
     /// The network on prepared clouds of one size: (mean, decentred points, kNN, kNN gap).

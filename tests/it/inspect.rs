@@ -458,13 +458,7 @@ fn summary_of_an_ingest_dataset() {
     let mut hi = [f64::NEG_INFINITY; 3];
     for e in 0..4 {
         let b = ds.read_episode(e).unwrap();
-        let v = flat_values::<arrow::datatypes::Float32Type>(
-            column(&b, "observation.points", "t").unwrap(),
-            "p",
-            &[256, 3],
-            "t",
-        )
-        .unwrap();
+        let v = f32_values(&b, "observation.points", &[256, 3]);
         for p in v.chunks_exact(3) {
             for k in 0..3 {
                 lo[k] = lo[k].min(f64::from(p[k]));
@@ -793,13 +787,7 @@ fn sql_over_frames_episodes_and_tasks() {
     );
     assert_eq!(rows.len(), 1);
     let b = ds.read_episode(1).unwrap();
-    let state = flat_values::<arrow::datatypes::Float32Type>(
-        column(&b, "observation.state", "t").unwrap(),
-        "s",
-        &[8],
-        "t",
-    )
-    .unwrap();
+    let state = f32_values(&b, "observation.state", &[8]);
     let got: Vec<f32> = rows[0]["observation.state"]
         .as_array()
         .unwrap()
@@ -807,13 +795,7 @@ fn sql_over_frames_episodes_and_tasks() {
         .map(|v| v.as_f64().unwrap() as f32)
         .collect();
     assert_eq!(got, state[5 * 8..6 * 8]);
-    let pts = flat_values::<arrow::datatypes::Float32Type>(
-        column(&b, "canonical.points", "t").unwrap(),
-        "p",
-        &[256, 3],
-        "t",
-    )
-    .unwrap();
+    let pts = f32_values(&b, "canonical.points", &[256, 3]);
     let cloud = rows[0]["canonical.points"].as_array().unwrap();
     assert_eq!(cloud.len(), 256);
     for (i, p) in cloud.iter().enumerate() {
@@ -1063,4 +1045,10 @@ fn write_parquet(path: &Path, batch: &RecordBatch) {
     .unwrap();
     w.write(batch).unwrap();
     w.close().unwrap();
+}
+
+/// The flat f32 values of column `name` of a batch, its fixed-size-list shape `dims`.
+fn f32_values<'a>(b: &'a RecordBatch, name: &str, dims: &[usize]) -> &'a [f32] {
+    flat_values::<arrow::datatypes::Float32Type>(column(b, name, "t").unwrap(), name, dims, "t")
+        .unwrap()
 }
