@@ -22,7 +22,7 @@ use std::time::Instant;
 
 use canopy::canon::FrameEstimator;
 use canopy::canon::canonicalize::canonical_points_into;
-use canopy::canon::knn::{dist2, knn, knn_chunks, knn_chunks_general, knn_tree, knn_with_stats};
+use canopy::canon::knn::{dist2, knn, knn_chunks, knn_tree};
 use canopy::canon::pca::PcaEstimator;
 use canopy::geometry::sample::{random_rotation, uniform};
 use canopy::geometry::{Mat3, Vec3, mat3_mul_vec, rz, vec3_add};
@@ -175,8 +175,6 @@ struct Ours {
     flags: Vec<u8>,
     canonical: Vec<Vec<[f32; 3]>>,
     neighbors: Vec<Vec<u16>>,
-    /// Queries answered whole in AVX-512 registers.
-    in_registers: usize,
 }
 
 fn ours(clouds: &[Vec<[f32; 3]>]) -> Result<Ours, Error> {
@@ -186,15 +184,12 @@ fn ours(clouds: &[Vec<[f32; 3]>]) -> Result<Ours, Error> {
         flags: Vec::new(),
         canonical: Vec::new(),
         neighbors: Vec::new(),
-        in_registers: 0,
     };
     for c in clouds {
         let f = pca.estimate_one(c)?;
         let mut canon = Vec::with_capacity(N);
         canonical_points_into(&f, c, &mut canon);
-        let (nn, stats) = knn_with_stats(&canon, Q)?;
-        o.neighbors.push(nn);
-        o.in_registers += stats.chunks_avx512;
+        o.neighbors.push(knn(&canon, Q)?);
         o.rotations.push(f.rotation);
         o.flags.push(f.flags);
         o.canonical.push(canon);
@@ -315,8 +310,8 @@ fn main() -> Result<(), Error> {
         wall: 0.0,
         cpu: 0.0,
     };
-    let (mut full, mut full_general, mut full_tree, mut theirs) = (zero, zero, zero, zero);
-    let (mut pca_only, mut knn_only, mut general_only, mut tree_only) = (zero, zero, zero, zero);
+    let (mut full, mut full_tree, mut theirs) = (zero, zero, zero);
+    let (mut pca_only, mut knn_only, mut tree_only) = (zero, zero, zero);
     let mut reference_result: Option<Result<Reference, Error>> = None;
     for _ in 0..ROUNDS {
         full = full.best(rate(&clouds, |c| {
@@ -324,13 +319,6 @@ fn main() -> Result<(), Error> {
                 canon.clear();
                 canonical_points_into(&f, c, &mut canon);
                 std::hint::black_box(knn(&canon, Q).ok());
-            }
-        }));
-        full_general = full_general.best(rate(&clouds, |c| {
-            if let Ok(f) = pca.estimate_one(c) {
-                canon.clear();
-                canonical_points_into(&f, c, &mut canon);
-                std::hint::black_box(knn_chunks_general(&canon, Q).ok());
             }
         }));
         full_tree = full_tree.best(rate(&clouds, |c| {
@@ -345,9 +333,6 @@ fn main() -> Result<(), Error> {
         }));
         knn_only = knn_only.best(rate(&clouds, |c| {
             std::hint::black_box(knn(c, Q).ok());
-        }));
-        general_only = general_only.best(rate(&clouds, |c| {
-            std::hint::black_box(knn_chunks_general(c, Q).ok());
         }));
         tree_only = tree_only.best(rate(&clouds, |c| {
             std::hint::black_box(knn_tree(c, Q).ok());
@@ -399,11 +384,9 @@ fn main() -> Result<(), Error> {
     println!("{:<44} {:>14} {:>14}", "", "frames/s wall", "frames/s CPU");
     let row = |name: &str, r: Rate| println!("{name:<44} {:>14.0} {:>14.0}", r.wall, r.cpu);
     row("canopy pca + canonical points + kNN", full);
-    row("  the same without the AVX-512 kNN path", full_general);
     row("  the same with the kiddo kNN path", full_tree);
     row("  pca frame only", pca_only);
     row("  kNN only (chunks)", knn_only);
-    row("  kNN only (chunks without AVX-512)", general_only);
     row("  kNN only (kiddo tree path, for reference)", tree_only);
     for (n, chunks, tree) in &size_rows {
         row(&format!("  kNN only, {n} points: chunks"), *chunks);
@@ -417,11 +400,9 @@ fn main() -> Result<(), Error> {
         Some(Ok(r)) => {
             row("numpy eigh + scipy cKDTree (reference)", theirs);
             println!(
-                "ratio canopy / reference: {:.1}x wall, {:.1}x CPU (target >= 10x); \
-                 without the AVX-512 kNN path {:.1}x wall",
+                "ratio canopy / reference: {:.1}x wall, {:.1}x CPU (target >= 10x)",
                 full.wall / theirs.wall,
                 full.cpu / theirs.cpu,
-                full_general.wall / theirs.wall
             );
             let o = ours(&clouds)?;
             let flagged = o.flags.iter().filter(|f| **f != 0).count();
@@ -430,11 +411,6 @@ fn main() -> Result<(), Error> {
                 "agreement: rotations max |dR| {worst:.1e} over {} unflagged frames ({flagged} flagged); \
                  {differ} neighbour entries differ, {bad} of them not swaps of equal distances",
                 FRAMES - flagged
-            );
-            println!(
-                "kNN queries answered whole in AVX-512 registers: {} of {}",
-                o.in_registers,
-                FRAMES * N
             );
             if bad > 0 || worst > 1e-9 {
                 return Err("canopy and the reference disagree".into());

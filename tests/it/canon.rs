@@ -14,9 +14,7 @@ use canopy::canon::canonicalize::{
     action_to_base, canonical_action, canonical_points, canonical_state, points_to_base,
     relative_to_base, relative_to_canonical, state_to_base, to_canonical_point,
 };
-use canopy::canon::knn::{
-    CHUNKS_MAX_POINTS, avx512_available, knn, knn_chunks, knn_exact, knn_tree, knn_with_stats,
-};
+use canopy::canon::knn::{CHUNKS_MAX_POINTS, knn, knn_chunks, knn_exact, knn_tree, knn_with_stats};
 use canopy::canon::none::NoneEstimator;
 use canopy::canon::pca::PcaEstimator;
 use canopy::canon::planar::{PlanarPcaEstimator, So2};
@@ -591,7 +589,6 @@ fn tie_cloud(rng: &mut ChaCha8Rng, n: usize) -> Vec<[f32; 3]> {
 #[test]
 fn knn_is_the_definition_on_every_path() {
     let mut r = rng(8);
-    let (mut eligible, mut in_registers) = (0, 0);
     for case in 0..CASES {
         // Mostly small clouds (chunks), some past CHUNKS_MAX_POINTS (the tree).
         let n = if case % 50 == 0 {
@@ -608,11 +605,13 @@ fn knn_is_the_definition_on_every_path() {
         let want = knn_exact(&c, q).unwrap();
         let (got, stats) = knn_with_stats(&c, q).unwrap();
         assert_eq!(got, want, "case {case}: n {n} q {q}");
-        if case % 3 != 2 && n <= CHUNKS_MAX_POINTS && q <= 15 {
-            // Clouds without grid ties: the AVX-512 path should answer nearly every query.
-            eligible += n;
-            in_registers += stats.chunks_avx512;
-        }
+        let (chunks, tree) = if n <= CHUNKS_MAX_POINTS {
+            (n, 0)
+        } else {
+            (0, n)
+        };
+        assert_eq!(stats.chunks, chunks, "case {case}");
+        assert_eq!(stats.from_tree + stats.exact_scans, tree, "case {case}");
         if n <= 400 || case % 100 == 0 {
             assert_eq!(knn_chunks(&c, q).unwrap(), want, "chunks, case {case}");
             assert_eq!(knn_tree(&c, q).unwrap().0, want, "tree, case {case}");
@@ -624,15 +623,6 @@ fn knn_is_the_definition_on_every_path() {
             assert_eq!(d(row[0]), 0.0);
             assert!(row.windows(2).all(|w| (d(w[0]), w[0]) < (d(w[1]), w[1])));
         }
-    }
-    let share = in_registers as f64 / eligible as f64;
-    if avx512_available() {
-        assert!(
-            share > 0.9,
-            "AVX-512 path answered {share:.3} of the queries"
-        );
-    } else {
-        assert_eq!(in_registers, 0);
     }
 }
 

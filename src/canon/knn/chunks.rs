@@ -16,11 +16,6 @@
 //!    answer. Otherwise (a near-tie: duplicates, grids) the candidates within `cut(t)`, `t` the
 //!    q-th f32 distance, are re-scored in f64 and sorted by (d, index).
 //!
-//! Where the CPU has AVX-512, a query is first tried whole in registers ([`super::avx512`]): the
-//! points within one threshold, up to 64, sorted there by a bitonic network; steps 1-4 run only
-//! for the few queries it cannot settle (too many or too few points within the threshold after
-//! a few tries, a near-tie, q > 15).
-//!
 //! Rounding: an f32 distance is within `2^-20 · d + 1e-37` of the exact one (six roundings of at
 //! most 2^-24 relative each, plus underflow of at most a few 2^-149 steps), and the f64
 //! distance of the definition within 2^-50 of it; so with `t` the q-th smallest f32 distance,
@@ -34,34 +29,35 @@
 use super::{KnnError, check, dist2};
 use crate::geometry::morton::morton_order;
 
-/// Points per chunk, each chunk with its box: one AVX-512 register, two AVX2 ones.
-pub(super) const CHUNK: usize = 16;
+/// Points per chunk, each chunk with its box: two AVX2 registers.
+const CHUNK: usize = 16;
 
 /// `cut(t) = t · CUT_SCALE + CUT_ADD` in f32 is at least the bound of the module doc:
 /// `1 + 2^-17` exceeds `1 + 3 · 2^-20` plus an f32 rounding of the product, and `4e-37`
 /// exceeds twice `1e-37` plus an f32 rounding of the sum.
-pub(super) const CUT_SCALE: f32 = 1.0 + 1.0 / 131072.0;
-pub(super) const CUT_ADD: f32 = 4e-37;
+const CUT_SCALE: f32 = 1.0 + 1.0 / 131072.0;
+const CUT_ADD: f32 = 4e-37;
 
 /// The f32 distance up to which a point may still be among the q nearest, when the q-th
 /// smallest f32 distance is `t` (module doc). Monotone in `t`; +inf stays +inf.
 #[inline(always)]
-pub(super) fn cut(t: f32) -> f32 {
+fn cut(t: f32) -> f32 {
     t * CUT_SCALE + CUT_ADD
 }
 
 /// The points in Morton order as structure of arrays padded to whole chunks (padding at x =
 /// NaN: its distance is NaN, which no threshold test keeps). Consecutive queries are then
 /// close, so that the previous query's q-th distance is a good guess for the next.
-pub(super) struct Soa {
-    pub(super) x: Vec<f32>,
-    pub(super) y: Vec<f32>,
-    pub(super) z: Vec<f32>,
+struct Soa {
+    x: Vec<f32>,
+    y: Vec<f32>,
+    z: Vec<f32>,
     /// The original index of each position (padding 0).
-    pub(super) index: Vec<u16>,
+    index: Vec<u16>,
     /// Per chunk, its box: `[lo x, lo y, lo z, hi x, hi y, hi z]`, each padded to a multiple
-    /// of 16 chunks with empty boxes (lo = +inf, hi = -inf), whose distance is +inf.
-    pub(super) boxes: [Vec<f32>; 6],
+    /// of 8 chunks (one AVX2 register of boxes) with empty boxes (lo = +inf, hi = -inf), whose
+    /// distance is +inf.
+    boxes: [Vec<f32>; 6],
     /// Chunks holding points.
     chunks: usize,
     /// Sum of the squared extents of the cloud's bounding box.
@@ -96,7 +92,7 @@ impl Soa {
             } else {
                 f32::NEG_INFINITY
             };
-            vec![empty; chunks.div_ceil(16) * 16]
+            vec![empty; chunks.div_ceil(8) * 8]
         });
         for (k, col) in [&x, &y, &z].into_iter().enumerate() {
             for (c, chunk) in col[..n].chunks(CHUNK).enumerate() {
@@ -233,7 +229,7 @@ fn gather_avx2(s: &Soa, p: [f32; 3], tau: &[f32; 4], keep: f32, kept: &mut Kept)
     for g in 0..lx.len() / 8 {
         // Eight boxes at a time; `box_dist` lane by lane.
         let at = g * 8..g * 8 + 8;
-        // SAFETY: the box arrays are padded to a multiple of 16: each range holds 8 f32.
+        // SAFETY: the box arrays are padded to a multiple of 8: each range holds 8 f32.
         let load = |v: &[f32]| unsafe { _mm256_loadu_ps(v[at.clone()].as_ptr()) };
         let gap = |lo, hi, v| {
             _mm256_max_ps(
@@ -332,45 +328,31 @@ fn key(d: f32, pos: u32) -> u64 {
 /// The kNN by per-query SIMD passes (see the module doc); any size up to
 /// [`super::MAX_POINTS`], O(N²): best for a few hundred points.
 pub fn knn_chunks(points: &[[f32; 3]], q: usize) -> Result<Vec<u16>, KnnError> {
-    knn_chunks_counted(points, q).map(|(v, _)| v)
+    knn_chunks_with(points, q, pick_gather())
 }
 
-/// [`knn_chunks`] without the AVX-512 path: what a CPU without AVX-512 runs (benches compare
-/// the two on one machine).
-pub fn knn_chunks_general(points: &[[f32; 3]], q: usize) -> Result<Vec<u16>, KnnError> {
-    knn_chunks_with(points, q, pick_gather(), false).map(|(v, _)| v)
-}
-
-/// [`knn_chunks`], with the number of queries answered whole in AVX-512 registers.
-pub(super) fn knn_chunks_counted(
-    points: &[[f32; 3]],
-    q: usize,
-) -> Result<(Vec<u16>, usize), KnnError> {
-    knn_chunks_with(points, q, pick_gather(), super::avx512::available())
-}
-
-/// The candidates of the general path and its buffers (allocated at its first query).
+/// The candidates of a query and its buffers.
 struct General {
     kept: Kept,
     cand: Vec<u64>,
     best: Vec<(f64, u16)>,
 }
 
-/// [`knn_chunks`] with a given gather, and the AVX-512 path or not (tests run every
-/// combination on the same clouds).
-fn knn_chunks_with(
-    points: &[[f32; 3]],
-    q: usize,
-    gather: GatherFn,
-    avx512: bool,
-) -> Result<(Vec<u16>, usize), KnnError> {
+/// [`knn_chunks`] with a given gather (tests run both on the same clouds).
+fn knn_chunks_with(points: &[[f32; 3]], q: usize, gather: GatherFn) -> Result<Vec<u16>, KnnError> {
     check(points, q)?;
     let n = points.len();
     let soa = Soa::new(points);
     let mut out = vec![0u16; n * q];
-    let mut fast = super::avx512::Buffers::new(soa.x.len());
-    let mut general: Option<General> = None;
-    let mut answered = 0;
+    let mut g = General {
+        kept: Kept {
+            keys: vec![0u64; soa.x.len() + 8],
+            len: 0,
+            within: [0; 4],
+        },
+        cand: vec![0u64; soa.x.len()],
+        best: Vec::with_capacity(q),
+    };
     // A density guess for the first query: in a flat cloud the q nearest of n points lie
     // within about q / n of the bounding box's squared diagonal (0 only when every point is
     // the same, where the threshold loop needs no guess).
@@ -378,23 +360,9 @@ fn knn_chunks_with(
     let mut prev_t = guess;
     for (at, &i) in soa.index[..n].iter().enumerate() {
         let row = &mut out[usize::from(i) * q..][..q];
-        if avx512 && let Some(t) = super::avx512::query(&soa, at, prev_t, &mut fast, row) {
-            answered += 1;
-            prev_t = t;
-            continue;
-        }
-        let g = general.get_or_insert_with(|| General {
-            kept: Kept {
-                keys: vec![0u64; soa.x.len() + 8],
-                len: 0,
-                within: [0; 4],
-            },
-            cand: vec![0u64; soa.x.len()],
-            best: Vec::with_capacity(q),
-        });
-        prev_t = general_query(&soa, at, prev_t, guess, gather, g, row);
+        prev_t = general_query(&soa, at, prev_t, guess, gather, &mut g, row);
     }
-    Ok((out, answered))
+    Ok(out)
 }
 
 /// One query by steps 1-4 of the module doc; returns its q-th f32 distance.
@@ -517,8 +485,7 @@ mod tests {
     use super::*;
     use crate::canon::knn::knn_exact;
 
-    /// Every way of answering (the plain gather runs where AVX2 does not, the general path
-    /// where AVX-512 does not) gives the definition's answer, on clouds with near-ties,
+    /// Both gathers (the plain one runs where AVX2 does not) give the definition's answer, on clouds with near-ties,
     /// duplicates, and sizes that are not multiples of a chunk.
     #[test]
     fn every_path_gives_the_definition() {
@@ -529,7 +496,6 @@ mod tests {
             h ^= h << 17;
             (h >> 40) as f32 / (1u64 << 24) as f32
         };
-        let avx512 = crate::canon::knn::avx512::available();
         for n in [1usize, 7, 8, 9, 16, 17, 63, 200, 257, 1000] {
             let mut pts: Vec<[f32; 3]> = (0..n)
                 .map(|_| [next(), next() * 0.5, next() * 0.01])
@@ -539,14 +505,12 @@ mod tests {
             }
             for q in [1, n.min(10), n.min(15), n.min(16), n] {
                 let want = knn_exact(&pts, q).unwrap();
-                for (gather, fast) in [
-                    (gather_generic as GatherFn, false),
-                    (pick_gather(), false),
-                    (pick_gather(), avx512),
+                for (name, gather) in [
+                    ("plain", gather_generic as GatherFn),
+                    ("widest", pick_gather()),
                 ] {
-                    let (got, answered) = knn_chunks_with(&pts, q, gather, fast).unwrap();
-                    assert_eq!(got, want, "n {n} q {q} fast {fast}");
-                    assert!(fast || answered == 0);
+                    let got = knn_chunks_with(&pts, q, gather).unwrap();
+                    assert_eq!(got, want, "n {n} q {q} gather {name}");
                 }
             }
         }

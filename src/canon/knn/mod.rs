@@ -9,19 +9,17 @@
 //! Two exact algorithms, chosen by size:
 //! - up to [`CHUNKS_MAX_POINTS`] points, [`knn_chunks`]: per query, f32 distances in SIMD over
 //!   the box-pruned chunks of 16 points near it keep a handful of candidates; their f32 order is
-//!   the answer unless two are too close to call, when f64 decides (module [`chunks`]). With
-//!   AVX-512 nearly every query is answered whole in registers (module `avx512`).
+//!   the answer unless two are too close to call, when f64 decides (module [`chunks`]).
 //! - larger clouds, kiddo ([`knn_tree`]): `q + 1` candidates from an f32 tree, re-scored in f64
 //!   and re-sorted; the set is accepted only when the q-th f64 distance lies clearly below
 //!   kiddo's f32 distance to its last candidate, so that every point kiddo did not return is
 //!   strictly farther whatever its rounding; otherwise (ties or near-ties at the q-th place)
 //!   that query falls back to an exact scan of all points (module [`tree`]).
 
-mod avx512;
 mod chunks;
 mod tree;
 
-pub use chunks::{knn_chunks, knn_chunks_general};
+pub use chunks::knn_chunks;
 pub use tree::knn_tree;
 
 /// The largest cloud whose indices fit `u16`.
@@ -59,17 +57,10 @@ pub const CHUNKS_MAX_POINTS: usize = 4096;
 pub struct KnnStats {
     /// Queries answered by [`knn_chunks`].
     pub chunks: usize,
-    /// Of those, the queries answered whole in AVX-512 registers (module `avx512`).
-    pub chunks_avx512: usize,
     /// Queries answered from kiddo's candidates.
     pub from_tree: usize,
     /// Queries that fell back to the exact scan (ties or near-ties at the q-th place).
     pub exact_scans: usize,
-}
-
-/// Whether this CPU answers kNN queries in AVX-512 registers ([`KnnStats::chunks_avx512`]).
-pub fn avx512_available() -> bool {
-    avx512::available()
 }
 
 /// The neighbours of every point: `N * q` indices, row i = point i's neighbours.
@@ -80,10 +71,9 @@ pub fn knn(points: &[[f32; 3]], q: usize) -> Result<Vec<u16>, KnnError> {
 /// [`knn`], with counts of how the queries were answered.
 pub fn knn_with_stats(points: &[[f32; 3]], q: usize) -> Result<(Vec<u16>, KnnStats), KnnError> {
     if points.len() <= CHUNKS_MAX_POINTS {
-        let (v, chunks_avx512) = chunks::knn_chunks_counted(points, q)?;
+        let v = knn_chunks(points, q)?;
         let stats = KnnStats {
             chunks: points.len(),
-            chunks_avx512,
             ..KnnStats::default()
         };
         Ok((v, stats))
