@@ -10,7 +10,7 @@ use std::path::{Path, PathBuf};
 /// Why a pipeline file was rejected. Every variant names the file; value errors name the key.
 #[derive(Debug, thiserror::Error)]
 pub enum ConfigError {
-    #[error("{path}: cannot read pipeline file: {source}")]
+    #[error("{path}: cannot read pipeline file")]
     Read {
         path: PathBuf,
         #[source]
@@ -23,6 +23,13 @@ pub enum ConfigError {
         path: PathBuf,
         key: String,
         message: String,
+    },
+    /// The resolved config could not be written as TOML (e.g. a path that is not UTF-8): its
+    /// text is the provenance and config hash of every output, so there is no fallback.
+    #[error("the resolved pipeline cannot be written as TOML (provenance and config hash)")]
+    Serialize {
+        #[source]
+        source: toml::ser::Error,
     },
 }
 
@@ -533,192 +540,248 @@ impl Pipeline {
 
     /// The resolved config (every default filled in) as TOML: what outputs record as provenance
     /// and what their config hash is computed from.
-    pub fn resolved_toml(&self) -> String {
-        // Serializing plain structs of numbers, strings and enums cannot fail.
-        toml::to_string(self).unwrap_or_default()
+    pub fn resolved_toml(&self) -> Result<String, ConfigError> {
+        toml::to_string(self).map_err(|source| ConfigError::Serialize { source })
     }
 
+    /// Checks every value the types cannot; each error names its key.
     fn validate(&self, path: &Path) -> Result<(), ConfigError> {
         let bad = |key: &str, message: String| ConfigError::Invalid {
             path: path.to_path_buf(),
             key: key.to_string(),
             message,
         };
-        let ing = &self.ingest;
-        for (key, value) in [
-            ("ingest.task", &ing.task),
-            ("ingest.depth_topic", &ing.depth_topic),
-            ("ingest.camera_info_topic", &ing.camera_info_topic),
-            ("ingest.ee_pose_topic", &ing.ee_pose_topic),
-            ("ingest.gripper_topic", &ing.gripper_topic),
-        ] {
-            if value.trim().is_empty() {
-                return Err(bad(key, "must not be empty".into()));
-            }
-        }
-        positive_finite(ing.rate_hz).map_err(|m| bad("ingest.rate_hz", m))?;
-        positive_finite(ing.max_age_ms).map_err(|m| bad("ingest.max_age_ms", m))?;
-        positive_finite(ing.depth_scale).map_err(|m| bad("ingest.depth_scale", m))?;
-        if !(ing.depth_min_m.is_finite() && ing.depth_min_m >= 0.0) {
-            return Err(bad(
-                "ingest.depth_min_m",
-                format!("must be a finite number >= 0, got {}", ing.depth_min_m),
-            ));
-        }
-        positive_finite(ing.depth_max_m).map_err(|m| bad("ingest.depth_max_m", m))?;
-        if ing.depth_min_m >= ing.depth_max_m {
-            return Err(bad(
-                "ingest.depth_min_m",
-                format!(
-                    "must be < ingest.depth_max_m ({} >= {})",
-                    ing.depth_min_m, ing.depth_max_m
-                ),
-            ));
-        }
-        for i in 0..3 {
-            let (lo, hi) = (ing.crop_min[i], ing.crop_max[i]);
-            if !lo.is_finite() || !hi.is_finite() {
-                return Err(bad(
-                    &format!("ingest.crop_min[{i}]"),
-                    "crop bounds must be finite".into(),
-                ));
-            }
-            if lo > hi {
-                return Err(bad(
-                    &format!("ingest.crop_min[{i}]"),
-                    format!("crop_min[{i}] = {lo} > crop_max[{i}] = {hi}"),
-                ));
-            }
-        }
-        if ing.n_points == 0 {
-            return Err(bad("ingest.n_points", "must be at least 1".into()));
-        }
-        // Episode files store N x 3 points per row; beyond this a row no longer fits a page sensibly.
-        if ing.n_points > 1 << 20 {
-            return Err(bad(
-                "ingest.n_points",
-                format!("{} is more than 1048576", ing.n_points),
-            ));
-        }
-        match (ing.extrinsics, &ing.camera_to_base) {
-            (Extrinsics::Fixed, None) => {
-                return Err(bad(
-                    "ingest.camera_to_base",
-                    "required when ingest.extrinsics = \"fixed\" (or set extrinsics = \"tf\")"
-                        .into(),
-                ));
-            }
-            (Extrinsics::Fixed, Some(t)) => {
-                if t.translation.iter().any(|v| !v.is_finite()) {
-                    return Err(bad(
-                        "ingest.camera_to_base.translation",
-                        "must be finite".into(),
-                    ));
-                }
-                let q = t.rotation_xyzw;
-                let norm = q.iter().map(|v| v * v).sum::<f64>().sqrt();
-                if !norm.is_finite() || (norm - 1.0).abs() > 1e-3 {
-                    return Err(bad(
-                        "ingest.camera_to_base.rotation_xyzw",
-                        format!("must be a unit quaternion (x, y, z, w), |q| = {norm}"),
-                    ));
-                }
-            }
-            (Extrinsics::Tf, _) => {
-                if ing.base_frame.trim().is_empty() {
-                    return Err(bad(
-                        "ingest.base_frame",
-                        "required when ingest.extrinsics = \"tf\"".into(),
-                    ));
-                }
-            }
-        }
-        if self.canon.knn == 0 || self.canon.knn > ing.n_points {
-            return Err(bad(
-                "canon.knn",
-                format!(
-                    "must be in 1..=ingest.n_points ({}), got {}",
-                    ing.n_points, self.canon.knn
-                ),
-            ));
-        }
-        let tr = &self.train;
-        for (key, v) in [
-            ("train.horizon", tr.horizon),
-            ("train.n_obs_steps", tr.n_obs_steps),
-            ("train.n_action_steps", tr.n_action_steps),
-            ("train.batch_size", tr.batch_size),
-            ("train.num_train_timesteps", tr.num_train_timesteps),
-            ("train.num_inference_steps", tr.num_inference_steps),
-            ("train.n_groups", tr.n_groups),
-            ("train.encoder_hidden", tr.encoder_hidden),
-            ("train.vn_hidden", tr.vn_hidden),
-            ("train.vn_layers", tr.vn_layers),
-        ] {
-            if v == 0 {
-                return Err(bad(key, "must be at least 1".into()));
-            }
-        }
-        if tr.n_obs_steps + tr.n_action_steps - 1 > tr.horizon {
-            return Err(bad(
-                "train.n_action_steps",
-                format!(
-                    "n_obs_steps + n_action_steps - 1 = {} exceeds train.horizon = {}",
-                    tr.n_obs_steps + tr.n_action_steps - 1,
-                    tr.horizon
-                ),
-            ));
-        }
-        if tr.down_dims.is_empty() {
-            return Err(bad("train.down_dims", "must not be empty".into()));
-        }
-        if let Some(d) = tr.down_dims.iter().find(|d| **d % tr.n_groups != 0) {
-            return Err(bad(
-                "train.down_dims",
-                format!("{d} is not divisible by train.n_groups = {}", tr.n_groups),
-            ));
-        }
-        if tr.kernel_size.is_multiple_of(2) {
-            return Err(bad(
-                "train.kernel_size",
-                format!("must be odd, got {}", tr.kernel_size),
-            ));
-        }
-        if tr.num_inference_steps > tr.num_train_timesteps {
-            return Err(bad(
-                "train.num_inference_steps",
-                format!(
-                    "{} exceeds train.num_train_timesteps = {}",
-                    tr.num_inference_steps, tr.num_train_timesteps
-                ),
-            ));
-        }
-        positive_finite(tr.lr).map_err(|m| bad("train.lr", m))?;
-        for (i, b) in tr.betas.iter().enumerate() {
-            if !(0.0..1.0).contains(b) {
-                return Err(bad(
-                    &format!("train.betas[{i}]"),
-                    format!("must be in [0, 1), got {b}"),
-                ));
-            }
-        }
-        if !(tr.weight_decay.is_finite() && tr.weight_decay >= 0.0) {
-            return Err(bad("train.weight_decay", "must be >= 0".into()));
-        }
-        if !(0.0..1.0).contains(&tr.val_fraction) {
-            return Err(bad(
-                "train.val_fraction",
-                format!("must be in [0, 1), got {}", tr.val_fraction),
-            ));
-        }
-        if !(tr.ema_max_decay > 0.0 && tr.ema_max_decay < 1.0) {
-            return Err(bad("train.ema_max_decay", "must be in (0, 1)".into()));
-        }
-        if !(self.eval.max_translation_m.is_finite() && self.eval.max_translation_m >= 0.0) {
-            return Err(bad("eval.max_translation_m", "must be >= 0".into()));
-        }
+        validate_ingest(&self.ingest).map_err(|(k, m)| bad(&k, m))?;
+        validate_canon(&self.canon, &self.ingest).map_err(|(k, m)| bad(&k, m))?;
+        validate_train(&self.train).map_err(|(k, m)| bad(&k, m))?;
+        validate_eval(&self.eval).map_err(|(k, m)| bad(&k, m))?;
         Ok(())
     }
+}
+
+/// A rejected value: its key and why.
+type Invalid = (String, String);
+
+fn invalid(key: &str, message: impl Into<String>) -> Invalid {
+    (key.to_string(), message.into())
+}
+
+/// Highest `ingest.rate_hz`: ticks must stay distinct integer nanoseconds (`sync::TickRate`).
+const MAX_RATE_HZ: f64 = 1e9;
+
+fn validate_ingest(ing: &IngestConfig) -> Result<(), Invalid> {
+    for (key, value) in [
+        ("ingest.task", &ing.task),
+        ("ingest.depth_topic", &ing.depth_topic),
+        ("ingest.camera_info_topic", &ing.camera_info_topic),
+        ("ingest.ee_pose_topic", &ing.ee_pose_topic),
+        ("ingest.gripper_topic", &ing.gripper_topic),
+    ] {
+        if value.trim().is_empty() {
+            return Err(invalid(key, "must not be empty"));
+        }
+    }
+    positive_finite(ing.rate_hz).map_err(|m| invalid("ingest.rate_hz", m))?;
+    if ing.rate_hz > MAX_RATE_HZ {
+        return Err(invalid(
+            "ingest.rate_hz",
+            format!(
+                "must be at most 1e9 (ticks 1 ns apart), got {}",
+                ing.rate_hz
+            ),
+        ));
+    }
+    positive_finite(ing.max_age_ms).map_err(|m| invalid("ingest.max_age_ms", m))?;
+    positive_finite(ing.depth_scale).map_err(|m| invalid("ingest.depth_scale", m))?;
+    validate_depth_range(ing)?;
+    validate_crop(ing)?;
+    if ing.n_points == 0 {
+        return Err(invalid("ingest.n_points", "must be at least 1"));
+    }
+    // Episode files store N x 3 points per row; beyond this a row no longer fits a page sensibly.
+    if ing.n_points > 1 << 20 {
+        return Err(invalid(
+            "ingest.n_points",
+            format!("{} is more than 1048576", ing.n_points),
+        ));
+    }
+    validate_extrinsics(ing)
+}
+
+fn validate_depth_range(ing: &IngestConfig) -> Result<(), Invalid> {
+    if !(ing.depth_min_m.is_finite() && ing.depth_min_m >= 0.0) {
+        return Err(invalid(
+            "ingest.depth_min_m",
+            format!("must be a finite number >= 0, got {}", ing.depth_min_m),
+        ));
+    }
+    positive_finite(ing.depth_max_m).map_err(|m| invalid("ingest.depth_max_m", m))?;
+    if ing.depth_min_m >= ing.depth_max_m {
+        return Err(invalid(
+            "ingest.depth_min_m",
+            format!(
+                "must be < ingest.depth_max_m ({} >= {})",
+                ing.depth_min_m, ing.depth_max_m
+            ),
+        ));
+    }
+    Ok(())
+}
+
+fn validate_crop(ing: &IngestConfig) -> Result<(), Invalid> {
+    for i in 0..3 {
+        let (lo, hi) = (ing.crop_min[i], ing.crop_max[i]);
+        if !lo.is_finite() || !hi.is_finite() {
+            return Err(invalid(
+                &format!("ingest.crop_min[{i}]"),
+                "crop bounds must be finite",
+            ));
+        }
+        if lo > hi {
+            return Err(invalid(
+                &format!("ingest.crop_min[{i}]"),
+                format!("crop_min[{i}] = {lo} > crop_max[{i}] = {hi}"),
+            ));
+        }
+    }
+    Ok(())
+}
+
+fn validate_extrinsics(ing: &IngestConfig) -> Result<(), Invalid> {
+    match (ing.extrinsics, &ing.camera_to_base) {
+        (Extrinsics::Fixed, None) => Err(invalid(
+            "ingest.camera_to_base",
+            "required when ingest.extrinsics = \"fixed\" (or set extrinsics = \"tf\")",
+        )),
+        (Extrinsics::Fixed, Some(t)) => {
+            if t.translation.iter().any(|v| !v.is_finite()) {
+                return Err(invalid(
+                    "ingest.camera_to_base.translation",
+                    "must be finite",
+                ));
+            }
+            let q = t.rotation_xyzw;
+            let norm = q.iter().map(|v| v * v).sum::<f64>().sqrt();
+            if !norm.is_finite() || (norm - 1.0).abs() > 1e-3 {
+                return Err(invalid(
+                    "ingest.camera_to_base.rotation_xyzw",
+                    format!("must be a unit quaternion (x, y, z, w), |q| = {norm}"),
+                ));
+            }
+            Ok(())
+        }
+        (Extrinsics::Tf, _) if ing.base_frame.trim().is_empty() => Err(invalid(
+            "ingest.base_frame",
+            "required when ingest.extrinsics = \"tf\"",
+        )),
+        (Extrinsics::Tf, _) => Ok(()),
+    }
+}
+
+fn validate_canon(canon: &CanonConfig, ing: &IngestConfig) -> Result<(), Invalid> {
+    if canon.knn == 0 || canon.knn > ing.n_points {
+        return Err(invalid(
+            "canon.knn",
+            format!(
+                "must be in 1..=ingest.n_points ({}), got {}",
+                ing.n_points, canon.knn
+            ),
+        ));
+    }
+    Ok(())
+}
+
+fn validate_train(tr: &TrainConfig) -> Result<(), Invalid> {
+    for (key, v) in [
+        ("train.horizon", tr.horizon),
+        ("train.n_obs_steps", tr.n_obs_steps),
+        ("train.n_action_steps", tr.n_action_steps),
+        ("train.batch_size", tr.batch_size),
+        ("train.num_train_timesteps", tr.num_train_timesteps),
+        ("train.num_inference_steps", tr.num_inference_steps),
+        ("train.n_groups", tr.n_groups),
+        ("train.encoder_hidden", tr.encoder_hidden),
+        ("train.vn_hidden", tr.vn_hidden),
+        ("train.vn_layers", tr.vn_layers),
+    ] {
+        if v == 0 {
+            return Err(invalid(key, "must be at least 1"));
+        }
+    }
+    validate_train_shapes(tr)?;
+    validate_optimizer(tr)
+}
+
+/// The network's shapes: windows, U-Net widths, kernel, denoising steps.
+fn validate_train_shapes(tr: &TrainConfig) -> Result<(), Invalid> {
+    if tr.n_obs_steps + tr.n_action_steps - 1 > tr.horizon {
+        return Err(invalid(
+            "train.n_action_steps",
+            format!(
+                "n_obs_steps + n_action_steps - 1 = {} exceeds train.horizon = {}",
+                tr.n_obs_steps + tr.n_action_steps - 1,
+                tr.horizon
+            ),
+        ));
+    }
+    if tr.down_dims.is_empty() {
+        return Err(invalid("train.down_dims", "must not be empty"));
+    }
+    if let Some(d) = tr.down_dims.iter().find(|d| **d % tr.n_groups != 0) {
+        return Err(invalid(
+            "train.down_dims",
+            format!("{d} is not divisible by train.n_groups = {}", tr.n_groups),
+        ));
+    }
+    if tr.kernel_size.is_multiple_of(2) {
+        return Err(invalid(
+            "train.kernel_size",
+            format!("must be odd, got {}", tr.kernel_size),
+        ));
+    }
+    if tr.num_inference_steps > tr.num_train_timesteps {
+        return Err(invalid(
+            "train.num_inference_steps",
+            format!(
+                "{} exceeds train.num_train_timesteps = {}",
+                tr.num_inference_steps, tr.num_train_timesteps
+            ),
+        ));
+    }
+    Ok(())
+}
+
+/// Learning rate, betas, weight decay, EMA, validation split.
+fn validate_optimizer(tr: &TrainConfig) -> Result<(), Invalid> {
+    positive_finite(tr.lr).map_err(|m| invalid("train.lr", m))?;
+    for (i, b) in tr.betas.iter().enumerate() {
+        if !(0.0..1.0).contains(b) {
+            return Err(invalid(
+                &format!("train.betas[{i}]"),
+                format!("must be in [0, 1), got {b}"),
+            ));
+        }
+    }
+    if !(tr.weight_decay.is_finite() && tr.weight_decay >= 0.0) {
+        return Err(invalid("train.weight_decay", "must be >= 0"));
+    }
+    if !(0.0..1.0).contains(&tr.val_fraction) {
+        return Err(invalid(
+            "train.val_fraction",
+            format!("must be in [0, 1), got {}", tr.val_fraction),
+        ));
+    }
+    if !(tr.ema_max_decay > 0.0 && tr.ema_max_decay < 1.0) {
+        return Err(invalid("train.ema_max_decay", "must be in (0, 1)"));
+    }
+    Ok(())
+}
+
+fn validate_eval(ev: &EvalConfig) -> Result<(), Invalid> {
+    if !(ev.max_translation_m.is_finite() && ev.max_translation_m >= 0.0) {
+        return Err(invalid("eval.max_translation_m", "must be >= 0"));
+    }
+    Ok(())
 }
 
 fn positive_finite(v: f64) -> Result<(), String> {

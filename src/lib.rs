@@ -11,6 +11,7 @@ pub mod canon;
 pub mod cloud;
 pub mod config;
 pub mod dataset;
+pub mod error_text;
 pub mod geometry;
 pub mod ingest;
 pub mod inspect;

@@ -24,7 +24,6 @@ mod track;
 
 pub use drops::{DropCounts, REASON_LAST_FRAME, REASON_SUPERSEDED, miss_reason};
 pub use ticks::{
-    SyncError, TickFrame, TickPlan, assign_ticks, check_rate, tick_offset_ns, tick_timestamp_s,
-    try_assign_ticks,
+    SyncError, TickFrame, TickPlan, TickRate, assign_ticks, tick_offset_ns, tick_timestamp_s,
 };
 pub use track::{Miss, PoseTrack, Sample, SyncParams, Track, pose_at};

@@ -78,6 +78,33 @@ pub enum TfError {
     },
 }
 
+impl TfError {
+    /// A short, stable name of what failed, for drop counts: `unknown frame 'world'`,
+    /// `link camera_link -> camera_color_optical_frame: stale (>100 ms)`. One lookup pair fails
+    /// in few ways, so counting by it keeps the summary short; the full text (stamps, known
+    /// frames) is the example kept beside the count.
+    pub fn category(&self, max_age_ns: i64) -> String {
+        match self {
+            TfError::EmptyFrame { role, .. } => format!("empty {role} frame name"),
+            TfError::UnknownFrame { frame, .. } => format!("unknown frame '{frame}'"),
+            TfError::NotConnected { .. } => "frames not connected".to_string(),
+            TfError::Cycle { frame, .. } => format!("cycle above '{frame}'"),
+            TfError::Link {
+                parent,
+                child,
+                miss,
+                ..
+            } => match miss {
+                Miss::NoSample => format!("link {parent} -> {child}: no sample at or before"),
+                Miss::Stale { .. } => format!(
+                    "link {parent} -> {child}: stale (>{} ms)",
+                    max_age_ns as f64 / 1e6
+                ),
+            },
+        }
+    }
+}
+
 /// The transform from a frame to its parent.
 #[derive(Debug, Clone)]
 enum Link {

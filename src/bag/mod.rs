@@ -26,7 +26,7 @@ mod write_common;
 mod write_mcap;
 mod write_sqlite;
 
-pub use error::{BagError, MessageAt};
+pub use error::{BagError, MessageAt, message_of_topic};
 pub use info::{BagInfo, info};
 pub use open::open;
 pub use stream::Messages;
@@ -65,8 +65,11 @@ pub struct RawMessage {
     pub data: Vec<u8>,
     /// Index into [`Bag::files`].
     pub file: usize,
-    /// Position of the message in the bag's stream (0-based).
+    /// Position of the message in this stream (0-based, over the topics read).
     pub index: u64,
+    /// Index of the message among its topic's messages (0-based, bag order): the K of
+    /// "message K of topic T" in every error text.
+    pub topic_index: u64,
 }
 
 /// Storage format of one file.

@@ -169,8 +169,11 @@ fn open_dir(
                     reason: format!("metadata.yaml {reason} and there are no .db3 or .mcap files"),
                 });
             }
+            // A value, not a print: `bag info` and ingest show it (ingest counts the bag as
+            // recovered); the path names the file even when many bags are converted at once.
             warnings.push(format!(
-                "metadata.yaml {reason}: reading the {} storage file(s) found instead",
+                "{}: metadata.yaml {reason}: reading the {} storage file(s) found instead",
+                metadata_path.display(),
                 found.len()
             ));
             let opened = open_all(&found, &mut temp)?;

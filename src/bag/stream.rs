@@ -3,11 +3,16 @@
 //! A broken message is one `Err` item: a message whose zstd data does not decompress or whose
 //! topic id is unknown is skipped with an error and the stream goes on; a storage read error
 //! ends that file (the next `next` moves on to the following file).
+//!
+//! Every delivered message carries its index among its topic's messages (0-based, bag order):
+//! the "message K of topic T" of every error text (see [`super::MessageAt`]). Filtering does not
+//! change it, since a topic is either read whole or not at all.
 
-use super::mcap_storage::McapStream;
+use super::mcap_storage::{McapItem, McapStream};
 use super::sqlite::{SqliteItem, SqliteStream, StreamItem};
 use super::{Bag, BagError, MessageAt, OpenedFile, RawMessage, Storage, compression};
 use std::collections::BTreeSet;
+use std::path::PathBuf;
 
 enum Current {
     Sqlite(SqliteStream),
@@ -20,7 +25,19 @@ pub struct Messages<'a> {
     filter: Option<BTreeSet<usize>>,
     next_file: usize,
     current: Option<(usize, Current)>,
+    /// Messages delivered (or failed) so far: the next one's stream position.
     index: u64,
+    /// Per topic of the bag: messages of it seen so far.
+    per_topic: Vec<u64>,
+}
+
+/// What one read of the current file gave.
+enum Step {
+    /// The file has nothing more (or failed: `Some(Err)` is then returned first).
+    FileEnded(Option<BagError>),
+    /// A message the filter excludes: read on.
+    Skip,
+    Item(Result<RawMessage, BagError>),
 }
 
 impl<'a> Messages<'a> {
@@ -31,6 +48,7 @@ impl<'a> Messages<'a> {
             next_file: 0,
             current: None,
             index: 0,
+            per_topic: vec![0; bag.topics.len()],
         }
     }
 
@@ -49,14 +67,172 @@ impl<'a> Messages<'a> {
             Storage::Mcap(m) => Ok(Current::Mcap(Box::new(m.stream()?))),
         }
     }
+
+    /// Takes the next stream position and, for a known topic, its per-topic index.
+    fn place(&mut self, topic: Option<usize>) -> (u64, Option<u64>) {
+        let read = self.index;
+        self.index += 1;
+        let in_topic = topic.and_then(|t| self.per_topic.get_mut(t)).map(|c| {
+            let i = *c;
+            *c += 1;
+            i
+        });
+        (read, in_topic)
+    }
+
+    fn topic_name(&self, topic: usize) -> Option<String> {
+        self.bag.topics.get(topic).map(|t| t.name.clone())
+    }
+
+    /// Where the stream stands when a file fails before a message could be placed.
+    fn here(&self) -> MessageAt {
+        MessageAt {
+            topic: None,
+            index: None,
+            read: self.index,
+        }
+    }
+
+    fn step_sqlite(&mut self, fi: usize, item: Option<StreamItem>, path: PathBuf) -> Step {
+        match item {
+            None => Step::FileEnded(None),
+            Some(StreamItem::WorkerLost(reason)) => Step::FileEnded(Some(BagError::Corrupt {
+                path,
+                at: Box::new(self.here()),
+                reason,
+            })),
+            Some(StreamItem::Item(SqliteItem::Failed(source))) => {
+                Step::FileEnded(Some(BagError::SqliteRead {
+                    path,
+                    at: Box::new(self.here()),
+                    source,
+                }))
+            }
+            Some(StreamItem::Item(SqliteItem::Row {
+                topic_id,
+                timestamp,
+                data,
+            })) => {
+                let topic = self
+                    .bag
+                    .opened
+                    .get(fi)
+                    .and_then(|f| f.topic_map.get(&topic_id).copied());
+                let (read, in_topic) = self.place(topic);
+                let (Some(topic), Some(topic_index)) = (topic, in_topic) else {
+                    return Step::Item(Err(BagError::Corrupt {
+                        path,
+                        at: Box::new(MessageAt {
+                            topic: None,
+                            index: None,
+                            read,
+                        }),
+                        reason: format!("topic id {topic_id} is not in the topics table"),
+                    }));
+                };
+                Step::Item(match data {
+                    Ok(data) => Ok(RawMessage {
+                        topic,
+                        log_time_ns: timestamp,
+                        publish_time_ns: None,
+                        data,
+                        file: fi,
+                        index: read,
+                        topic_index,
+                    }),
+                    Err(source) => Err(BagError::Decompress {
+                        path,
+                        at: Box::new(MessageAt {
+                            topic: self.topic_name(topic),
+                            index: Some(topic_index),
+                            read,
+                        }),
+                        source,
+                    }),
+                })
+            }
+        }
+    }
+
+    fn step_mcap(
+        &mut self,
+        fi: usize,
+        item: Option<Result<McapItem, mcap::McapError>>,
+        path: PathBuf,
+    ) -> Step {
+        let item = match item {
+            None => return Step::FileEnded(None),
+            Some(Err(source)) => {
+                return Step::FileEnded(Some(BagError::Mcap {
+                    path,
+                    at: Some(Box::new(self.here())),
+                    source,
+                }));
+            }
+            Some(Ok(item)) => item,
+        };
+        let Some(file) = self.bag.opened.get(fi) else {
+            return Step::FileEnded(None);
+        };
+        let topic = file.topic_map.get(&i64::from(item.channel.id)).copied();
+        // Filtered-out messages are not part of this stream: no index.
+        if let (Some(t), Some(f)) = (topic, self.filter.as_ref())
+            && !f.contains(&t)
+        {
+            return Step::Skip;
+        }
+        let zstd = file.zstd;
+        let (read, in_topic) = self.place(topic);
+        let at = Box::new(MessageAt {
+            topic: Some(item.channel.topic.clone()),
+            index: in_topic,
+            read,
+        });
+        let (Some(topic), Some(topic_index)) = (topic, in_topic) else {
+            return Step::Item(Err(BagError::Corrupt {
+                path,
+                at,
+                reason: format!("channel {} is not in the file's summary", item.channel.id),
+            }));
+        };
+        let times = (
+            i64::try_from(item.log_time),
+            i64::try_from(item.publish_time),
+        );
+        let (Ok(log_time_ns), Ok(publish_time_ns)) = times else {
+            return Step::Item(Err(BagError::Corrupt {
+                path,
+                at,
+                reason: format!(
+                    "time beyond i64 ns (log {}, publish {})",
+                    item.log_time, item.publish_time
+                ),
+            }));
+        };
+        let data = if zstd.applies(&item.data) {
+            match compression::decompress_message(&item.data) {
+                Ok(d) => d,
+                Err(source) => return Step::Item(Err(BagError::Decompress { path, at, source })),
+            }
+        } else {
+            item.data
+        };
+        Step::Item(Ok(RawMessage {
+            topic,
+            log_time_ns,
+            publish_time_ns: Some(publish_time_ns),
+            data,
+            file: fi,
+            index: read,
+            topic_index,
+        }))
+    }
 }
 
 impl Iterator for Messages<'_> {
     type Item = Result<RawMessage, BagError>;
 
     fn next(&mut self) -> Option<Self::Item> {
-        let bag: &Bag = self.bag;
-        let topic_name = |t: usize| bag.topics.get(t).map(|t| t.name.clone());
         loop {
             if self.current.is_none() {
                 let fi = self.next_file;
@@ -69,142 +245,31 @@ impl Iterator for Messages<'_> {
             }
             let (fi, current) = self.current.as_mut()?;
             let fi = *fi;
-            let file = bag.opened.get(fi)?;
-            let path = bag
+            let path = self
+                .bag
                 .files
                 .get(fi)
                 .map(|f| f.path.clone())
                 .unwrap_or_default();
-            match current {
-                Current::Sqlite(s) => match s.next_item() {
-                    None => self.current = None,
-                    Some(StreamItem::WorkerLost(reason)) => {
-                        self.current = None;
-                        return Some(Err(BagError::Corrupt {
-                            path,
-                            at: MessageAt {
-                                index: self.index,
-                                topic: None,
-                            },
-                            reason,
-                        }));
+            let step = match current {
+                Current::Sqlite(s) => {
+                    let item = s.next_item();
+                    self.step_sqlite(fi, item, path)
+                }
+                Current::Mcap(s) => {
+                    let item = s.next_item();
+                    self.step_mcap(fi, item, path)
+                }
+            };
+            match step {
+                Step::FileEnded(err) => {
+                    self.current = None;
+                    if let Some(e) = err {
+                        return Some(Err(e));
                     }
-                    Some(StreamItem::Item(SqliteItem::Failed(source))) => {
-                        self.current = None;
-                        return Some(Err(BagError::SqliteRead {
-                            path,
-                            at: MessageAt {
-                                index: self.index,
-                                topic: None,
-                            },
-                            source,
-                        }));
-                    }
-                    Some(StreamItem::Item(SqliteItem::Row {
-                        topic_id,
-                        timestamp,
-                        data,
-                    })) => {
-                        let index = self.index;
-                        self.index += 1;
-                        let Some(&topic) = file.topic_map.get(&topic_id) else {
-                            return Some(Err(BagError::Corrupt {
-                                path,
-                                at: MessageAt { index, topic: None },
-                                reason: format!("topic id {topic_id} is not in the topics table"),
-                            }));
-                        };
-                        return Some(match data {
-                            Ok(data) => Ok(RawMessage {
-                                topic,
-                                log_time_ns: timestamp,
-                                publish_time_ns: None,
-                                data,
-                                file: fi,
-                                index,
-                            }),
-                            Err(source) => Err(BagError::Decompress {
-                                path,
-                                at: MessageAt {
-                                    index,
-                                    topic: topic_name(topic),
-                                },
-                                source,
-                            }),
-                        });
-                    }
-                },
-                Current::Mcap(s) => match s.next_item() {
-                    None => self.current = None,
-                    Some(Err(source)) => {
-                        self.current = None;
-                        return Some(Err(BagError::Mcap {
-                            path,
-                            at: Some(MessageAt {
-                                index: self.index,
-                                topic: None,
-                            }),
-                            source,
-                        }));
-                    }
-                    Some(Ok(item)) => {
-                        let topic = file.topic_map.get(&i64::from(item.channel.id)).copied();
-                        // Filtered-out messages are not part of this stream: no index.
-                        if let (Some(t), Some(f)) = (topic, self.filter.as_ref())
-                            && !f.contains(&t)
-                        {
-                            continue;
-                        }
-                        let index = self.index;
-                        self.index += 1;
-                        let at = MessageAt {
-                            index,
-                            topic: Some(item.channel.topic.clone()),
-                        };
-                        let Some(topic) = topic else {
-                            return Some(Err(BagError::Corrupt {
-                                path,
-                                at,
-                                reason: format!(
-                                    "channel {} is not in the file's summary",
-                                    item.channel.id
-                                ),
-                            }));
-                        };
-                        let times = (
-                            i64::try_from(item.log_time),
-                            i64::try_from(item.publish_time),
-                        );
-                        let (Ok(log_time_ns), Ok(publish_time_ns)) = times else {
-                            return Some(Err(BagError::Corrupt {
-                                path,
-                                at,
-                                reason: format!(
-                                    "time beyond i64 ns (log {}, publish {})",
-                                    item.log_time, item.publish_time
-                                ),
-                            }));
-                        };
-                        let data = if file.zstd.applies(&item.data) {
-                            match compression::decompress_message(&item.data) {
-                                Ok(d) => d,
-                                Err(source) => {
-                                    return Some(Err(BagError::Decompress { path, at, source }));
-                                }
-                            }
-                        } else {
-                            item.data
-                        };
-                        return Some(Ok(RawMessage {
-                            topic,
-                            log_time_ns,
-                            publish_time_ns: Some(publish_time_ns),
-                            data,
-                            file: fi,
-                            index,
-                        }));
-                    }
-                },
+                }
+                Step::Skip => {}
+                Step::Item(item) => return Some(item),
             }
         }
     }

@@ -52,7 +52,7 @@ fn real_main() -> anyhow::Result<()> {
         .out
         .unwrap_or_else(|| cli::stages::stage_dir(&pipeline, "canon"));
     cli::canon::run(&cli::canon::CanonArgs {
-        pipeline_text: pipeline.resolved_toml(),
+        pipeline_text: pipeline.resolved_toml()?,
         pipeline,
         inputs,
         out,

@@ -33,7 +33,7 @@ pub use crate::dataset::schema::STATE_DIM;
 /// Why a state or action could not be mapped.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum PoseError {
-    #[error("{what}: {source}")]
+    #[error("{what}")]
     Geometry {
         what: &'static str,
         #[source]

@@ -1,4 +1,5 @@
 //! The canon stage's error type: every variant names the dataset, episode or frame it is about.
+//! Texts do not repeat their `#[source]` (callers print the chain; see `crate::error_text`).
 
 use std::path::PathBuf;
 
@@ -17,14 +18,14 @@ pub enum CanonError {
     Input { path: PathBuf, reason: String },
     #[error(transparent)]
     Dataset(#[from] DatasetError),
-    #[error("{episode}: frame {frame}: estimator: {source}")]
+    #[error("{episode}: frame {frame}: estimator")]
     Estimate {
         episode: String,
         frame: usize,
         #[source]
         source: EstimateError,
     },
-    #[error("{episode}: frame {frame}: `{column}`: {source}")]
+    #[error("{episode}: frame {frame}: `{column}`")]
     Pose {
         episode: String,
         frame: usize,
@@ -32,7 +33,7 @@ pub enum CanonError {
         #[source]
         source: PoseError,
     },
-    #[error("{episode}: frame {frame}: neighbors: {source}")]
+    #[error("{episode}: frame {frame}: neighbors")]
     Knn {
         episode: String,
         frame: usize,

@@ -370,15 +370,7 @@ pub fn canonicalize_datasets(
     fo.chunks_size = info.chunks_size;
     fo.data_files_size_in_mb = info.data_files_size_in_mb;
     fo.video_files_size_in_mb = info.video_files_size_in_mb;
-    for (name, f) in info.features.0.iter() {
-        if let Some(v) = f.names.as_array() {
-            let names: Option<Vec<String>> =
-                v.iter().map(|s| s.as_str().map(str::to_string)).collect();
-            if let Some(names) = names {
-                fo.names.insert(name.clone(), names);
-            }
-        }
-    }
+    fo.names = info.flat_names(&first.ds.root().join(crate::dataset::layout::INFO_PATH))?;
     fo.names.extend(canon_feature_names(first.action.names()));
     fo.parts = PartSelection::Only(keys);
     let fin = finalize(out, &fo)?;

@@ -109,11 +109,15 @@ fn print_summary(s: &IngestSummary, out: &Path) {
             BagStatus::Converted {
                 empty_ticks,
                 superseded_frames,
+                warnings,
                 ..
             } => {
                 converted += 1;
                 empty += empty_ticks;
                 superseded += superseded_frames;
+                for w in warnings {
+                    println!("ingest: warning: {w}");
+                }
             }
             BagStatus::Skipped => skipped += 1,
             BagStatus::Failed(_) => {}
@@ -129,8 +133,14 @@ fn print_summary(s: &IngestSummary, out: &Path) {
         s.data_files,
         s.seconds
     );
+    if s.recovered() > 0 {
+        println!(
+            "ingest: {} bags recovered: read from their storage files without a usable metadata.yaml (see the warnings)",
+            s.recovered()
+        );
+    }
     if s.drops.total() > 0 || empty > 0 {
-        let mut parts: Vec<String> = s.drops.iter().map(|(r, n)| format!("{r}: {n}")).collect();
+        let mut parts = s.drops.describe();
         if empty > 0 {
             parts.push(format!("ticks without a depth frame: {empty}"));
         }

@@ -52,7 +52,7 @@ pub fn run_stage(stage: &str, pipeline: &Pipeline, quiet: bool) -> anyhow::Resul
         "canon" => {
             super::canon::run(&super::canon::CanonArgs {
                 pipeline: pipeline.clone(),
-                pipeline_text: pipeline.resolved_toml(),
+                pipeline_text: pipeline.resolved_toml()?,
                 inputs: vec![stage_dir(pipeline, "ingest")],
                 out: stage_dir(pipeline, "canon"),
                 quiet,

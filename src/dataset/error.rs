@@ -1,4 +1,5 @@
 //! The dataset layer's one error type: every variant names the file, column, episode or key.
+//! Texts do not repeat their `#[source]` (callers print the chain; see `crate::error_text`).
 
 use std::path::PathBuf;
 
@@ -11,25 +12,25 @@ pub type Result<T, E = DatasetError> = std::result::Result<T, E>;
 /// Everything that can go wrong while writing or reading a dataset.
 #[derive(Debug, thiserror::Error)]
 pub enum DatasetError {
-    #[error("{path}: {source}")]
+    #[error("{path}")]
     Io {
         path: PathBuf,
         #[source]
         source: std::io::Error,
     },
-    #[error("{path}: parquet: {source}")]
+    #[error("{path}: parquet")]
     Parquet {
         path: PathBuf,
         #[source]
         source: ParquetError,
     },
-    #[error("{context}: arrow: {source}")]
+    #[error("{context}: arrow")]
     Arrow {
         context: String,
         #[source]
         source: ArrowError,
     },
-    #[error("{path}: json: {source}")]
+    #[error("{path}: json")]
     Json {
         path: PathBuf,
         #[source]
@@ -54,6 +55,13 @@ pub enum DatasetError {
     /// A part or data file lacks a key-value metadata entry that canopy writes.
     #[error("{path}: key-value metadata `{key}`: {reason}")]
     Metadata {
+        path: PathBuf,
+        key: String,
+        reason: String,
+    },
+    /// A JSON file (`meta/info.json`) whose value at `key` breaks a rule canopy relies on.
+    #[error("{path}: `{key}`: {reason}")]
+    JsonKey {
         path: PathBuf,
         key: String,
         reason: String,

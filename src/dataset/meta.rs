@@ -62,6 +62,31 @@ impl Info {
         serde_json::from_str(&text).map_err(|e| DatasetError::json(path, e))
     }
 
+    /// Every feature's `names` as a flat list of strings (what canopy writes and carries on
+    /// into the datasets it makes); `null` means none. Any other value (a nested list, a
+    /// mapping such as LeRobot v2's `{"motors": [...]}`) is an error naming `path` (this
+    /// `info.json`) and the key, not a silent drop.
+    pub fn flat_names(&self, path: &Path) -> Result<BTreeMap<String, Vec<String>>> {
+        let mut out = BTreeMap::new();
+        for (feature, f) in self.features.0.iter() {
+            let not_flat = || DatasetError::JsonKey {
+                path: path.to_path_buf(),
+                key: format!("features.{feature}.names"),
+                reason: format!("expected null or a flat list of strings, got {}", f.names),
+            };
+            match &f.names {
+                Value::Null => {}
+                Value::Array(v) => {
+                    let names: Option<Vec<String>> =
+                        v.iter().map(|s| s.as_str().map(str::to_string)).collect();
+                    out.insert(feature.clone(), names.ok_or_else(not_flat)?);
+                }
+                _ => return Err(not_flat()),
+            }
+        }
+        Ok(out)
+    }
+
     /// The pretty JSON text (LeRobot writes it indented by 4; 2 is as readable).
     pub fn to_json_text(&self) -> Result<String> {
         serde_json::to_string_pretty(self)

@@ -4,13 +4,13 @@
 //! One broken bag never stops the batch: it is reported in the summary with its error and the
 //! others still convert; the dataset is finalized from the bags that converted.
 
-use std::collections::BTreeMap;
+use std::panic::{AssertUnwindSafe, catch_unwind};
 use std::path::{Path, PathBuf};
-use std::sync::Mutex;
 use std::sync::atomic::{AtomicUsize, Ordering};
 use std::time::Instant;
 
-use super::{IngestError, ingest_bag};
+use super::error::panic_text;
+use super::{IngestError, IngestPlan};
 use crate::config::{Control, Pipeline};
 use crate::dataset::{
     ActionKind, EpisodeRecord, FinalizeOptions, IngestShape, PartKey, PartSelection, Provenance,
@@ -37,9 +37,14 @@ pub enum BagStatus {
         drops: DropCounts,
         empty_ticks: u64,
         superseded_frames: u64,
+        /// What was odd about the bag and how it was read anyway, each naming its file.
+        warnings: Vec<String>,
+        /// Read without its (missing or garbled) `metadata.yaml`.
+        recovered: bool,
     },
     /// Its part (same content, same config) already existed.
     Skipped,
+    /// The error with every cause (`crate::error_text::chain`).
     Failed(String),
 }
 
@@ -74,6 +79,22 @@ impl IngestSummary {
         self.outcomes
             .iter()
             .filter(|o| matches!(o.status, BagStatus::Failed(_)))
+            .count()
+    }
+
+    /// Bags converted although their `metadata.yaml` was missing or garbled.
+    pub fn recovered(&self) -> usize {
+        self.outcomes
+            .iter()
+            .filter(|o| {
+                matches!(
+                    o.status,
+                    BagStatus::Converted {
+                        recovered: true,
+                        ..
+                    }
+                )
+            })
             .count()
     }
 }
@@ -127,10 +148,15 @@ pub fn discover_inputs(inputs: &[PathBuf]) -> Result<Vec<PathBuf>, IngestError> 
 }
 
 /// The text the ingest config hash is computed from: the `[ingest]` section (resolved) and the
-/// canopy version, so a change in `[train]` does not invalidate converted bags.
-pub fn ingest_config_text(pipeline: &Pipeline) -> String {
-    let section = toml::to_string(&pipeline.ingest).unwrap_or_default();
-    format!("# canopy {} ingest\n{section}", env!("CARGO_PKG_VERSION"))
+/// canopy version, so a change in `[train]` does not invalidate converted bags. A section that
+/// cannot be written is an error: an empty text would give every such config one hash.
+pub fn ingest_config_text(pipeline: &Pipeline) -> Result<String, IngestError> {
+    let section =
+        toml::to_string(&pipeline.ingest).map_err(|source| IngestError::ConfigText { source })?;
+    Ok(format!(
+        "# canopy {} ingest\n{section}",
+        env!("CARGO_PKG_VERSION")
+    ))
 }
 
 fn shape_of(pipeline: &Pipeline) -> IngestShape {
@@ -145,62 +171,86 @@ fn shape_of(pipeline: &Pipeline) -> IngestShape {
     }
 }
 
+/// What a run shares between its bags.
+struct Run<'a> {
+    plan: &'a IngestPlan,
+    pipeline: &'a Pipeline,
+    out: &'a Path,
+    prov: &'a Provenance,
+    progress: &'a dyn IngestProgress,
+}
+
 /// Converts one bag into its part (or finds it); returns the part key on success.
-fn convert_one(
-    path: &Path,
-    pipeline: &Pipeline,
-    out: &Path,
-    prov: &Provenance,
-    progress: &dyn IngestProgress,
-) -> (Option<PartKey>, BagStatus) {
-    let run = || -> Result<(PartKey, BagStatus), IngestError> {
-        let source = SourceInfo::from_path(path)?;
-        let key = PartKey::of(&source, prov)?;
-        if part_exists(out, &key)? {
-            return Ok((key, BagStatus::Skipped));
-        }
-        let ep = ingest_bag(path, &pipeline.ingest, || progress.frame_done(path))?;
-        if ep.frames.is_empty() {
-            let detail: Vec<String> = ep.drops.iter().map(|(r, n)| format!("{r}: {n}")).collect();
-            return Err(IngestError::NoFrames {
-                path: path.to_path_buf(),
-                detail: format!(
-                    "{} ticks with a depth frame; dropped: {}",
-                    ep.ticks_with_frame,
-                    if detail.is_empty() {
-                        "none".into()
-                    } else {
-                        detail.join(", ")
-                    }
-                ),
-            });
-        }
-        let record = EpisodeRecord {
-            task: pipeline.ingest.task.clone(),
-            source,
-            frames: ep.frames,
-        };
-        write_ingest_part(
-            out,
-            prov,
-            &shape_of(pipeline),
-            pipeline.ingest.rate_hz,
-            &record,
-        )?;
-        Ok((
-            key,
-            BagStatus::Converted {
-                frames: record.frames.len() as u64,
-                drops: ep.drops,
-                empty_ticks: ep.empty_ticks,
-                superseded_frames: ep.superseded_frames,
-            },
-        ))
-    };
-    match run() {
-        Ok((key, status)) => (Some(key), status),
-        Err(e) => (None, BagStatus::Failed(e.to_string())),
+fn convert_one(path: &Path, run: &Run) -> Result<(PartKey, BagStatus), IngestError> {
+    let source = SourceInfo::from_path(path)?;
+    let key = PartKey::of(&source, run.prov)?;
+    if part_exists(run.out, &key)? {
+        return Ok((key, BagStatus::Skipped));
     }
+    let ep = run
+        .plan
+        .ingest_bag(path, || run.progress.frame_done(path))?;
+    if ep.frames.is_empty() {
+        let dropped = ep.drops.describe();
+        return Err(IngestError::NoFrames {
+            path: path.to_path_buf(),
+            detail: format!(
+                "{} ticks with a depth frame; dropped: {}",
+                ep.ticks_with_frame,
+                if dropped.is_empty() {
+                    "none".into()
+                } else {
+                    dropped.join(", ")
+                }
+            ),
+        });
+    }
+    let record = EpisodeRecord {
+        task: run.pipeline.ingest.task.clone(),
+        source,
+        frames: ep.frames,
+    };
+    write_ingest_part(
+        run.out,
+        run.prov,
+        &shape_of(run.pipeline),
+        run.pipeline.ingest.rate_hz,
+        &record,
+    )?;
+    Ok((
+        key,
+        BagStatus::Converted {
+            frames: record.frames.len() as u64,
+            drops: ep.drops,
+            empty_ticks: ep.empty_ticks,
+            superseded_frames: ep.superseded_frames,
+            warnings: ep.warnings,
+            recovered: ep.recovered,
+        },
+    ))
+}
+
+/// [`convert_one`] as an outcome: an error is stored with all its causes, and a panic (a bug
+/// here or in a library) fails this bag only, naming it.
+fn outcome_of(path: &Path, run: &Run) -> (Option<PartKey>, BagOutcome) {
+    let t = Instant::now();
+    let result =
+        catch_unwind(AssertUnwindSafe(|| convert_one(path, run))).unwrap_or_else(|payload| {
+            Err(IngestError::Panicked {
+                path: path.to_path_buf(),
+                message: panic_text(payload.as_ref()),
+            })
+        });
+    let (key, status) = match result {
+        Ok((key, status)) => (Some(key), status),
+        Err(e) => (None, BagStatus::Failed(crate::error_text::chain(&e))),
+    };
+    let outcome = BagOutcome {
+        path: path.to_path_buf(),
+        status,
+        seconds: t.elapsed().as_secs_f64(),
+    };
+    (key, outcome)
 }
 
 /// Runs the ingest stage over `bags` (already discovered) into the dataset at `out`.
@@ -212,6 +262,9 @@ pub fn run_ingest(
     progress: &dyn IngestProgress,
 ) -> Result<IngestSummary, IngestError> {
     let started = Instant::now();
+    // What the pipeline file fixes is checked once, here, for every bag.
+    let plan = IngestPlan::new(&pipeline.ingest)?;
+    let prov = Provenance::new("ingest", ingest_config_text(pipeline)?);
     std::fs::create_dir_all(out).map_err(|source| IngestError::Io {
         path: out.to_path_buf(),
         source,
@@ -222,35 +275,47 @@ pub fn run_ingest(
         .filter(|(i, _)| options.shard.is_none_or(|(k, n)| i % n == k))
         .map(|(_, b)| b)
         .collect();
-    let prov = Provenance::new("ingest", ingest_config_text(pipeline));
+    let run = Run {
+        plan: &plan,
+        pipeline,
+        out,
+        prov: &prov,
+        progress,
+    };
     let next = AtomicUsize::new(0);
-    let results: Mutex<BTreeMap<usize, (Option<PartKey>, BagOutcome)>> =
-        Mutex::new(BTreeMap::new());
+    // Each worker returns its outcomes: no shared table, so nothing is lost if one stops.
+    let mut results: Vec<(usize, Option<PartKey>, BagOutcome)> = Vec::with_capacity(bags.len());
     std::thread::scope(|scope| {
+        let mut workers = Vec::new();
         for _ in 0..options.jobs.max(1).min(bags.len().max(1)) {
-            scope.spawn(|| {
+            workers.push(scope.spawn(|| {
+                let mut mine = Vec::new();
                 loop {
                     let i = next.fetch_add(1, Ordering::Relaxed);
                     let Some(path) = bags.get(i) else { break };
                     progress.bag_started(path);
-                    let t = Instant::now();
-                    let (key, status) = convert_one(path, pipeline, out, &prov, progress);
-                    let outcome = BagOutcome {
-                        path: path.to_path_buf(),
-                        status,
-                        seconds: t.elapsed().as_secs_f64(),
-                    };
+                    let (key, outcome) = outcome_of(path, &run);
                     progress.bag_finished(&outcome);
-                    if let Ok(mut r) = results.lock() {
-                        r.insert(i, (key, outcome));
-                    }
+                    mine.push((i, key, outcome));
                 }
-            });
+                mine
+            }));
         }
-    });
-    let results = results.into_inner().unwrap_or_default();
-    let keys: Vec<PartKey> = results.values().filter_map(|(k, _)| k.clone()).collect();
-    let outcomes: Vec<BagOutcome> = results.into_values().map(|(_, o)| o).collect();
+        // Every worker is joined (a panicked one is an error, after the others finish).
+        let mut stopped = None;
+        for w in workers {
+            match w.join() {
+                Ok(mine) => results.extend(mine),
+                Err(payload) => {
+                    stopped.get_or_insert_with(|| panic_text(payload.as_ref()));
+                }
+            }
+        }
+        stopped.map_or(Ok(()), |message| Err(IngestError::Worker { message }))
+    })?;
+    results.sort_by_key(|r| r.0);
+    let keys: Vec<PartKey> = results.iter().filter_map(|(_, k, _)| k.clone()).collect();
+    let outcomes: Vec<BagOutcome> = results.into_iter().map(|(_, _, o)| o).collect();
     let mut drops = DropCounts::default();
     for o in &outcomes {
         if let BagStatus::Converted { drops: d, .. } = &o.status {

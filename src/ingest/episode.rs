@@ -1,21 +1,24 @@
-//! One bag -> one episode (DESIGN.md "Time alignment", "Actions", "Extrinsics").
+//! One bag -> one episode (DESIGN.md "Time alignment", "Actions", "Extrinsics"), in steps:
+//! open and resolve the roles, pass 1 ([`scan`]), the camera the bag brings, the ticks, each
+//! tick's inputs, pass 2 ([`sample_frames`]), the kept clouds, their actions.
 
 use std::path::Path;
 
 use super::IngestError;
 use super::frames::{FrameResult, Wanted, sample_frames};
+use super::plan::{ExtrinsicSource, IngestPlan, extrinsic_of};
 use super::roles::Roles;
-use super::scan::scan;
+use super::scan::{Scan, scan};
 use crate::action::{EeState, absolute_action, relative_action, state_vector};
-use crate::cloud::{
-    CropBox, DepthRange, Extrinsic, FpsConfig, FrameSampler, Intrinsics, PadPolicy,
-};
-use crate::config::{Control, Extrinsics, IngestConfig, TooFewPoints};
+use crate::bag::{Layout, message_of_topic};
+use crate::cloud::Intrinsics;
+use crate::config::{Control, IngestConfig};
 use crate::dataset::FrameRecord;
-use crate::geometry::{Quat, Se3};
+use crate::geometry::Se3;
 use crate::sync::{
-    DropCounts, REASON_LAST_FRAME, SyncParams, Track, assign_ticks, miss_reason, pose_at,
+    DropCounts, PoseTrack, REASON_LAST_FRAME, TickFrame, Track, assign_ticks, miss_reason, pose_at,
 };
+use crate::tf::TfBuffer;
 
 /// What one bag gave.
 #[derive(Debug, Clone)]
@@ -28,230 +31,291 @@ pub struct IngestedEpisode {
     /// Depth frames no tick chose (camera faster than `rate_hz`).
     pub superseded_frames: u64,
     pub drops: DropCounts,
+    /// What was odd about the bag and how it was read anyway (`crate::bag::Bag::warnings`:
+    /// a garbled `metadata.yaml`, a truncated file, ...), each naming its file.
+    pub warnings: Vec<String>,
+    /// The bag is a rosbag2 folder read without its `metadata.yaml` (missing or garbled).
+    pub recovered: bool,
 }
 
-fn extrinsic_of(pose: &Se3) -> Result<Extrinsic, crate::cloud::CloudError> {
-    Extrinsic::new(pose.rotation, pose.translation)
-}
-
-/// Ingests one bag. `on_frame` is called for every depth frame decoded (progress).
+/// Ingests one bag with `cfg` (checked here; a batch checks it once with [`IngestPlan::new`]
+/// and calls [`IngestPlan::ingest_bag`]). `on_frame` is called for every depth frame decoded.
 pub fn ingest_bag(
     path: &Path,
     cfg: &IngestConfig,
     on_frame: impl FnMut(),
 ) -> Result<IngestedEpisode, IngestError> {
-    let bag = crate::bag::open(path)?;
-    let roles = Roles::resolve(&bag, path, cfg)?;
-    let scan = scan(&bag, path, &roles, cfg)?;
-    let config_err = |message: String| IngestError::Config {
+    IngestPlan::new(cfg)?.ingest_bag(path, on_frame)
+}
+
+/// What the bag brings about its camera, checked once per bag.
+struct Camera {
+    intrinsics: Intrinsics,
+    /// `CameraInfo.header.frame_id`: the source frame of TF lookups.
+    frame_id: String,
+}
+
+fn camera_of(
+    scan: &Scan,
+    path: &Path,
+    roles: &Roles,
+    cfg: &IngestConfig,
+) -> Result<Camera, IngestError> {
+    let topic_err = |message: String| IngestError::Topic {
         path: path.to_path_buf(),
+        topic: roles.camera_info.name.clone(),
         message,
     };
-
     let info = scan
         .camera_info
         .as_ref()
-        .ok_or_else(|| IngestError::Topic {
-            path: path.to_path_buf(),
-            topic: roles.camera_info.name.clone(),
-            message: "no CameraInfo message: intrinsics unknown".into(),
-        })?;
+        .ok_or_else(|| topic_err("no CameraInfo message: intrinsics unknown".into()))?;
     if info.d.iter().any(|d| *d != 0.0) && !cfg.ignore_distortion {
-        return Err(IngestError::Topic {
-            path: path.to_path_buf(),
-            topic: roles.camera_info.name.clone(),
-            message: format!(
-                "distortion D = {:?} ({}) is not zero: canopy deprojects with the pinhole model \
-                 only; record the rectified image (image_rect_raw / aligned_depth_to_color) or set \
-                 ingest.ignore_distortion = true if D is known to be negligible",
-                info.d, info.distortion_model
-            ),
-        });
+        return Err(topic_err(format!(
+            "distortion D = {:?} ({}) is not zero: canopy deprojects with the pinhole model \
+             only; record the rectified image (image_rect_raw / aligned_depth_to_color) or set \
+             ingest.ignore_distortion = true if D is known to be negligible",
+            info.d, info.distortion_model
+        )));
     }
-    let intrinsics =
-        Intrinsics::from_k(info.width, info.height, &info.k).map_err(|e| IngestError::Topic {
-            path: path.to_path_buf(),
-            topic: roles.camera_info.name.clone(),
-            message: e.to_string(),
-        })?;
-    let fixed_extrinsic = match (&cfg.extrinsics, &cfg.camera_to_base) {
-        (Extrinsics::Fixed, Some(t)) => {
-            let q = Quat::from_array_xyzw(t.rotation_xyzw)
-                .normalized()
-                .map_err(|e| config_err(format!("ingest.camera_to_base.rotation_xyzw: {e}")))?;
-            Some(Se3::from_quat_translation(&q, t.translation))
-        }
-        _ => None,
-    };
-    let sampler = FrameSampler::new(
+    let intrinsics = Intrinsics::from_k(info.width, info.height, &info.k)
+        .map_err(|e| topic_err(e.to_string()))?;
+    Ok(Camera {
         intrinsics,
-        DepthRange::new(cfg.depth_min_m, cfg.depth_max_m).map_err(|e| config_err(e.to_string()))?,
-        extrinsic_of(&fixed_extrinsic.unwrap_or_else(Se3::identity))
-            .map_err(|e| config_err(format!("ingest.camera_to_base: {e}")))?,
-        CropBox::new(cfg.crop_min, cfg.crop_max).map_err(|e| config_err(e.to_string()))?,
-        FpsConfig {
-            n_points: cfg.n_points,
-            start: cfg.fps_start,
-            pad: match cfg.too_few_points {
-                TooFewPoints::Drop => PadPolicy::Drop,
-                TooFewPoints::Pad => PadPolicy::Pad,
-            },
-        },
-    )
-    .map_err(|e| config_err(e.to_string()))?;
+        frame_id: info.header.frame_id.clone(),
+    })
+}
 
-    let params = SyncParams {
-        rate_hz: cfg.rate_hz,
-        max_age_ns: (cfg.max_age_ms * 1e6).round() as i64,
-        interpolate_poses: cfg.interpolate_poses,
-    };
-    let plan = assign_ticks(&scan.depth, cfg.rate_hz);
-    let poses = Track::new(scan.poses);
-    let gripper = Track::new(scan.gripper);
-    let actions = Track::new(scan.actions);
-    let colors = Track::new(
-        scan.color
-            .iter()
-            .copied()
-            .enumerate()
-            .map(|(i, t)| (t, i))
-            .collect(),
-    );
-    let camera_frame = info.header.frame_id.clone();
+/// The streams pass 1 collected, as tracks to read at a tick's stamp.
+struct Streams {
+    poses: PoseTrack,
+    gripper: Track<f64>,
+    /// Commanded target poses, when the pipeline has `action_topic`.
+    actions: Option<PoseTrack>,
+    /// Colour message index by stamp, when the pipeline has `color_topic`.
+    colors: Option<Track<usize>>,
+    tf: TfBuffer,
+}
 
-    // Every tick's state and inputs, decided before any image is decoded.
-    let mut drops = DropCounts::default();
-    let mut wanted = Vec::new();
-    let mut states = Vec::new(); // (tick, stamp, state, commanded action pose)
-    for tf in &plan.frames {
-        let t = tf.stamp_ns;
-        let pose = match pose_at(&poses, t, &params) {
-            Ok(p) => p,
-            Err(m) => {
-                drops.add(&miss_reason("ee pose", &m, params.max_age_ns));
-                continue;
-            }
-        };
-        let width = match gripper.as_of(t, params.max_age_ns) {
-            Ok(w) => w,
-            Err(m) => {
-                drops.add(&miss_reason("gripper", &m, params.max_age_ns));
-                continue;
-            }
-        };
-        let commanded = if roles.action.is_some() {
-            match pose_at(&actions, t, &params) {
-                Ok(a) => Some(a),
-                Err(m) => {
-                    drops.add(&miss_reason("action", &m, params.max_age_ns));
-                    continue;
+impl Streams {
+    fn new(scan: Scan, roles: &Roles) -> Streams {
+        let colors = scan.color.iter().copied().enumerate().map(|(i, t)| (t, i));
+        Streams {
+            poses: Track::new(scan.poses),
+            gripper: Track::new(scan.gripper),
+            actions: roles.action.is_some().then(|| Track::new(scan.actions)),
+            colors: roles.color.is_some().then(|| Track::new(colors.collect())),
+            tf: scan.tf,
+        }
+    }
+}
+
+/// One tick's state, before its cloud is made.
+struct TickState {
+    tick: u64,
+    stamp_ns: i64,
+    state: EeState,
+    /// The commanded pose at the tick (`action_topic`), else `None`.
+    commanded: Option<Se3>,
+}
+
+/// Why a tick was dropped: the reason counted, and an example message for the summary.
+struct TickDrop {
+    reason: String,
+    example: Option<String>,
+}
+
+impl TickDrop {
+    fn plain(reason: String) -> TickDrop {
+        TickDrop {
+            reason,
+            example: None,
+        }
+    }
+}
+
+impl IngestPlan {
+    /// Ingests one bag against this plan. `on_frame` is called for every depth frame decoded.
+    pub fn ingest_bag(
+        &self,
+        path: &Path,
+        on_frame: impl FnMut(),
+    ) -> Result<IngestedEpisode, IngestError> {
+        let cfg = self.config();
+        let bag = crate::bag::open(path)?;
+        let roles = Roles::resolve(&bag, path, cfg)?;
+        let scan = scan(&bag, path, &roles, cfg)?;
+        let camera = camera_of(&scan, path, &roles, cfg)?;
+        let sampler = self
+            .sampler(camera.intrinsics)
+            .map_err(|e| IngestError::Topic {
+                path: path.to_path_buf(),
+                topic: roles.camera_info.name.clone(),
+                message: e.to_string(),
+            })?;
+        let ticks = assign_ticks(&scan.depth, self.rate);
+        let streams = Streams::new(scan, &roles);
+
+        let mut drops = DropCounts::default();
+        let mut wanted = Vec::new();
+        let mut states = Vec::new();
+        for tick in &ticks.frames {
+            match self.tick_inputs(tick, &streams, &camera) {
+                Ok((state, w)) => {
+                    states.push(state);
+                    wanted.push(w);
                 }
+                Err(d) => match d.example {
+                    Some(e) => drops.add_with_example(&d.reason, || e),
+                    None => drops.add(&d.reason),
+                },
             }
-        } else {
-            None
-        };
-        let color = if roles.color.is_some() {
-            match colors.as_of(t, params.max_age_ns) {
-                Ok(c) => Some(c),
-                Err(m) => {
-                    drops.add(&miss_reason("colour image", &m, params.max_age_ns));
-                    continue;
-                }
-            }
-        } else {
-            None
-        };
-        let extrinsic = match fixed_extrinsic {
-            Some(e) => e,
-            None => match scan
-                .tf
-                .lookup(&cfg.base_frame, &camera_frame, t, params.max_age_ns)
-            {
-                Ok(e) => e,
-                Err(_) => {
-                    drops.add(&format!("no tf {} <- {camera_frame}", cfg.base_frame));
-                    continue;
-                }
-            },
-        };
-        wanted.push(Wanted {
-            depth: tf.frame,
-            color: color.filter(|_| cfg.store_colors),
-            extrinsic: extrinsic_of(&extrinsic)
-                .map_err(|e| config_err(format!("extrinsic: {e}")))?,
-        });
-        states.push((
-            tf.tick,
-            t,
-            EeState {
-                pose,
-                gripper: width,
-            },
-            commanded,
-        ));
+        }
+        let results = sample_frames(
+            &bag,
+            path,
+            &roles,
+            &sampler,
+            cfg.depth_scale,
+            &wanted,
+            on_frame,
+        )?;
+        let kept = keep_clouds(states, &wanted, results, &roles.depth.name, &mut drops);
+        let frames = with_actions(kept, cfg.control, &mut drops);
+        Ok(IngestedEpisode {
+            frames,
+            ticks_with_frame: ticks.frames.len() as u64,
+            empty_ticks: ticks.empty_ticks,
+            superseded_frames: ticks.superseded_frames,
+            drops,
+            warnings: bag.warnings().to_vec(),
+            recovered: bag.layout() == Layout::Rosbag2WithoutMetadata,
+        })
     }
 
-    let results = sample_frames(
-        &bag,
-        path,
-        &roles,
-        &sampler,
-        cfg.depth_scale,
-        &wanted,
-        on_frame,
-    )?;
-
-    // Frames that have a cloud, in tick order; then actions from the next kept frame.
-    let mut kept: Vec<(FrameRecord, EeState, Option<Se3>)> = Vec::new();
-    for ((tick, stamp, state, commanded), result) in states.into_iter().zip(results) {
-        match result {
-            FrameResult::TooFewPoints => {
-                drops.add(&format!("too few points (< {})", cfg.n_points));
+    /// A tick's state and the messages its cloud is made of, or why the tick is dropped.
+    fn tick_inputs(
+        &self,
+        tick: &TickFrame,
+        s: &Streams,
+        camera: &Camera,
+    ) -> Result<(TickState, Wanted), TickDrop> {
+        let t = tick.stamp_ns;
+        let p = &self.sync;
+        let miss = |stream: &str, m| TickDrop::plain(miss_reason(stream, &m, p.max_age_ns));
+        let pose = pose_at(&s.poses, t, p).map_err(|m| miss("ee pose", m))?;
+        let gripper = s
+            .gripper
+            .as_of(t, p.max_age_ns)
+            .map_err(|m| miss("gripper", m))?;
+        let commanded = match &s.actions {
+            Some(track) => Some(pose_at(track, t, p).map_err(|m| miss("action", m))?),
+            None => None,
+        };
+        let color = match &s.colors {
+            Some(track) => Some(
+                track
+                    .as_of(t, p.max_age_ns)
+                    .map_err(|m| miss("colour image", m))?,
+            ),
+            None => None,
+        };
+        let extrinsic = match &self.extrinsic {
+            ExtrinsicSource::Fixed(e) => *e,
+            ExtrinsicSource::Tf { base_frame } => {
+                let prefix = format!("no tf {base_frame} <- {}", camera.frame_id);
+                s.tf.lookup(base_frame, &camera.frame_id, t, p.max_age_ns)
+                    .map_err(|e| TickDrop {
+                        reason: format!("{prefix}: {}", e.category(p.max_age_ns)),
+                        example: Some(format!("tick {}: {e}", tick.tick)),
+                    })?
             }
-            FrameResult::Cloud { cloud, colors } => kept.push((
-                FrameRecord {
-                    tick,
-                    timestamp_ns: stamp,
+        };
+        let extrinsic = extrinsic_of(&extrinsic).map_err(|e| TickDrop {
+            reason: "extrinsic is not a rigid transform".into(),
+            example: Some(format!("tick {}: {e}", tick.tick)),
+        })?;
+        let state = TickState {
+            tick: tick.tick,
+            stamp_ns: t,
+            state: EeState { pose, gripper },
+            commanded,
+        };
+        let wanted = Wanted {
+            depth: tick.frame,
+            color: color.filter(|_| self.config().store_colors),
+            extrinsic,
+        };
+        Ok((state, wanted))
+    }
+}
+
+/// A frame with a cloud, before its action.
+struct Kept {
+    record: FrameRecord,
+    state: EeState,
+    commanded: Option<Se3>,
+}
+
+/// The ticks whose frame gave a cloud, in tick order; the others are counted.
+fn keep_clouds(
+    states: Vec<TickState>,
+    wanted: &[Wanted],
+    results: Vec<FrameResult>,
+    depth_topic: &str,
+    drops: &mut DropCounts,
+) -> Vec<Kept> {
+    let mut kept = Vec::with_capacity(states.len());
+    for ((s, w), result) in states.into_iter().zip(wanted).zip(results) {
+        match result {
+            FrameResult::TooFewPoints { valid, needed } => {
+                drops.add_with_example(&format!("too few points (< {needed})"), || {
+                    format!(
+                        "{}: {valid} valid points in the crop box",
+                        message_of_topic(w.depth as u64, depth_topic)
+                    )
+                });
+            }
+            FrameResult::Cloud { cloud, colors } => kept.push(Kept {
+                record: FrameRecord {
+                    tick: s.tick,
+                    timestamp_ns: s.stamp_ns,
                     points: cloud.base,
                     colors,
-                    state: state_vector(&state),
+                    state: state_vector(&s.state),
                     action: Vec::new(),
                 },
-                state,
-                commanded,
-            )),
+                state: s.state,
+                commanded: s.commanded,
+            }),
         }
     }
+    kept
+}
+
+/// Each kept frame's action: from its commanded pose, else from the next kept frame's state
+/// (the last frame then has none and is dropped).
+fn with_actions(kept: Vec<Kept>, control: Control, drops: &mut DropCounts) -> Vec<FrameRecord> {
+    let next_states: Vec<EeState> = kept.iter().skip(1).map(|k| k.state).collect();
     let mut frames = Vec::with_capacity(kept.len());
-    let n = kept.len();
-    for i in 0..n {
-        let (record, state, commanded) = &kept[i];
-        let target = match commanded {
+    for (i, k) in kept.into_iter().enumerate() {
+        let target = match (k.commanded, next_states.get(i)) {
             // A commanded pose: its gripper is the current width (the topic has none).
-            Some(a) => EeState {
-                pose: *a,
-                gripper: state.gripper,
+            (Some(a), _) => EeState {
+                pose: a,
+                gripper: k.state.gripper,
             },
-            None if i + 1 < n => kept[i + 1].1,
-            None => {
+            (None, Some(next)) => *next,
+            (None, None) => {
                 drops.add(REASON_LAST_FRAME);
                 continue;
             }
         };
-        let action = match cfg.control {
+        let action = match control {
             Control::Absolute => absolute_action(&target).to_vec(),
-            Control::Relative => relative_action(state, &target).to_vec(),
+            Control::Relative => relative_action(&k.state, &target).to_vec(),
         };
-        frames.push(FrameRecord {
-            action,
-            ..record.clone()
-        });
+        frames.push(FrameRecord { action, ..k.record });
     }
-    Ok(IngestedEpisode {
-        frames,
-        ticks_with_frame: plan.frames.len() as u64,
-        empty_ticks: plan.empty_ticks,
-        superseded_frames: plan.superseded_frames,
-        drops,
-    })
+    frames
 }

@@ -9,20 +9,20 @@ use std::collections::HashMap;
 use std::path::Path;
 
 use super::IngestError;
-use super::roles::{Kind, Roles};
-use crate::bag::Bag;
+use super::roles::{Kind, Role, Roles};
+use crate::bag::{Bag, RawMessage};
 use crate::cloud::{CloudError, Depth, Extrinsic, FrameSampler, SampledCloud};
 use crate::msg::{
-    CompressedImage, DepthData, Image, RgbImage, RosMessage, decode_color, decode_compressed_color,
-    decode_compressed_depth, decode_depth,
+    CompressedImage, DepthData, DepthImage, Image, MsgError, RgbImage, RosMessage, decode_color,
+    decode_compressed_color, decode_compressed_depth, decode_depth,
 };
 
 /// One chosen depth frame: which messages, and the extrinsic at its stamp.
 #[derive(Debug, Clone)]
 pub struct Wanted {
-    /// Index of the depth message in its stream.
+    /// Index of the depth message in its topic.
     pub depth: usize,
-    /// Index of the colour message in its stream, when the pipeline has colour.
+    /// Index of the colour message in its topic, when the pipeline stores colours.
     pub color: Option<usize>,
     pub extrinsic: Extrinsic,
 }
@@ -35,21 +35,178 @@ pub enum FrameResult {
         colors: Option<Vec<[u8; 3]>>,
     },
     /// Fewer valid cropped points than `n_points` under the `drop` policy.
-    TooFewPoints,
+    TooFewPoints { valid: usize, needed: usize },
 }
 
-fn colors_of(cloud: &SampledCloud, img: &RgbImage) -> Vec<[u8; 3]> {
-    cloud
-        .pixel
+/// One message's place, for errors.
+struct At<'a> {
+    path: &'a Path,
+    role: &'a Role,
+    index: u64,
+}
+
+impl At<'_> {
+    fn msg(&self, source: MsgError) -> IngestError {
+        IngestError::Message {
+            path: self.path.to_path_buf(),
+            topic: self.role.name.clone(),
+            index: self.index,
+            source: Box::new(source),
+        }
+    }
+
+    fn value(&self, message: String) -> IngestError {
+        IngestError::Value {
+            path: self.path.to_path_buf(),
+            topic: self.role.name.clone(),
+            index: self.index,
+            message,
+        }
+    }
+}
+
+/// The colours of the sampled pixels; a pixel outside the image is an error naming it (never
+/// black: a colour image shorter than its declared size must not colour points).
+fn colors_of(pixels: &[u32], img: &RgbImage, at: &At) -> Result<Vec<[u8; 3]>, IngestError> {
+    pixels
         .iter()
         .map(|&p| {
             let i = p as usize * 3;
             match img.data.get(i..i + 3) {
-                Some(c) => [c[0], c[1], c[2]],
-                None => [0, 0, 0],
+                Some(c) => Ok([c[0], c[1], c[2]]),
+                None => Err(at.value(format!(
+                    "sampled pixel {p} is outside the {}x{} colour image ({} bytes)",
+                    img.width,
+                    img.height,
+                    img.data.len()
+                ))),
             }
         })
         .collect()
+}
+
+/// Decodes one depth message, which must have the CameraInfo's size.
+fn decode_depth_frame(
+    m: &RawMessage,
+    at: &At,
+    size: (u32, u32),
+) -> Result<DepthImage, IngestError> {
+    let depth = match at.role.kind {
+        Kind::Image => decode_depth(&Image::decode(&m.data).map_err(|e| at.msg(e))?),
+        _ => decode_compressed_depth(&CompressedImage::decode(&m.data).map_err(|e| at.msg(e))?),
+    }
+    .map_err(|e| at.msg(e))?;
+    if (depth.width, depth.height) != size {
+        return Err(at.value(format!(
+            "depth is {}x{} but CameraInfo says {}x{}",
+            depth.width, depth.height, size.0, size.1
+        )));
+    }
+    Ok(depth)
+}
+
+/// Decodes one colour message, which must be registered to depth (same size).
+fn decode_color_frame(m: &RawMessage, at: &At, size: (u32, u32)) -> Result<RgbImage, IngestError> {
+    let img = match at.role.kind {
+        Kind::Image => decode_color(&Image::decode(&m.data).map_err(|e| at.msg(e))?),
+        _ => decode_compressed_color(&CompressedImage::decode(&m.data).map_err(|e| at.msg(e))?),
+    }
+    .map_err(|e| at.msg(e))?;
+    if (img.width, img.height) != size {
+        return Err(at.value(format!(
+            "colour is {}x{} but depth is {}x{}: colour must be registered to depth (e.g. \
+             aligned_depth_to_color) to colour the points",
+            img.width, img.height, size.0, size.1
+        )));
+    }
+    Ok(img)
+}
+
+/// Joins sampled clouds with their colour images, holding each only as long as needed.
+#[derive(Default)]
+struct ColorJoin {
+    /// Colour message -> wanted frames that still need it.
+    need: HashMap<usize, usize>,
+    /// Decoded colour images some waiting or future cloud needs.
+    ready: HashMap<usize, RgbImage>,
+    /// Slot -> (colour message, sampled cloud) waiting for that image.
+    waiting: HashMap<usize, (usize, SampledCloud)>,
+}
+
+impl ColorJoin {
+    fn new(wanted: &[Wanted]) -> ColorJoin {
+        let mut join = ColorJoin::default();
+        for c in wanted.iter().filter_map(|w| w.color) {
+            *join.need.entry(c).or_default() += 1;
+        }
+        join
+    }
+
+    fn needs(&self, color: usize) -> bool {
+        self.need.contains_key(&color)
+    }
+
+    /// One frame that needed `color` no longer does; the image goes when nobody needs it.
+    fn release(&mut self, color: usize) {
+        if let Some(n) = self.need.get_mut(&color) {
+            *n = n.saturating_sub(1);
+            if *n == 0 {
+                self.need.remove(&color);
+                self.ready.remove(&color);
+            }
+        }
+    }
+
+    /// A sampled cloud that needs `color`: coloured now if that image is decoded, else it waits.
+    fn cloud(
+        &mut self,
+        slot: usize,
+        color: usize,
+        cloud: SampledCloud,
+        at: &At,
+    ) -> Result<Option<FrameResult>, IngestError> {
+        let Some(img) = self.ready.get(&color) else {
+            self.waiting.insert(slot, (color, cloud));
+            return Ok(None);
+        };
+        let colors = Some(colors_of(&cloud.pixel, img, at)?);
+        self.release(color);
+        Ok(Some(FrameResult::Cloud { cloud, colors }))
+    }
+
+    /// Colour message `color`, decoded: colours every cloud waiting for it and keeps it while
+    /// a later depth frame still needs it.
+    fn image(
+        &mut self,
+        color: usize,
+        img: RgbImage,
+        at: &At,
+        results: &mut [Option<FrameResult>],
+    ) -> Result<(), IngestError> {
+        let slots: Vec<usize> = self
+            .waiting
+            .iter()
+            .filter(|(_, (c, _))| *c == color)
+            .map(|(slot, _)| *slot)
+            .collect();
+        for slot in slots {
+            if let Some((_, cloud)) = self.waiting.remove(&slot) {
+                let colors = Some(colors_of(&cloud.pixel, &img, at)?);
+                if let Some(r) = results.get_mut(slot) {
+                    *r = Some(FrameResult::Cloud { cloud, colors });
+                }
+                if let Some(n) = self.need.get_mut(&color) {
+                    *n = n.saturating_sub(1);
+                }
+            }
+        }
+        if self.need.get(&color).is_some_and(|n| *n > 0) {
+            self.ready.insert(color, img);
+        } else {
+            self.need.remove(&color);
+        }
+        Ok(())
+    }
 }
 
 /// Decodes and samples every wanted frame; results in the order of `wanted`.
@@ -68,54 +225,26 @@ pub fn sample_frames(
         .enumerate()
         .map(|(i, w)| (w.depth, i))
         .collect();
-    // How many wanted frames still need each colour message.
-    let mut color_need: HashMap<usize, usize> = HashMap::new();
-    for w in wanted {
-        if let Some(c) = w.color {
-            *color_need.entry(c).or_default() += 1;
-        }
-    }
-    let mut colors_ready: HashMap<usize, RgbImage> = HashMap::new();
-    let mut clouds_waiting: HashMap<usize, (usize, SampledCloud)> = HashMap::new(); // slot -> (colour idx, cloud)
-    let (mut depth_i, mut color_i) = (0usize, 0usize);
+    let mut join = ColorJoin::new(wanted);
     let mut topics = vec![roles.depth.topic];
-    if let Some(c) = &roles.color {
-        topics.push(c.topic);
-    }
-    let (w_img, h_img) = {
+    topics.extend(roles.color.iter().map(|c| c.topic));
+    let size = {
         let i = sampler.deprojector().intrinsics();
         (i.width, i.height)
     };
     for m in bag.messages_of(&topics) {
         let m = m?;
+        let index = m.topic_index as usize;
         if m.topic == roles.depth.topic {
-            let index = depth_i;
-            depth_i += 1;
             let Some(&slot) = by_depth.get(&index) else {
                 continue;
             };
-            let at_err = |source| IngestError::Message {
-                path: path.to_path_buf(),
-                topic: roles.depth.name.clone(),
-                index: index as u64,
-                source: Box::new(source),
+            let at = At {
+                path,
+                role: &roles.depth,
+                index: m.topic_index,
             };
-            let depth = match roles.depth.kind {
-                Kind::Image => decode_depth(&Image::decode(&m.data).map_err(at_err)?),
-                _ => decode_compressed_depth(&CompressedImage::decode(&m.data).map_err(at_err)?),
-            }
-            .map_err(at_err)?;
-            if (depth.width, depth.height) != (w_img, h_img) {
-                return Err(IngestError::Value {
-                    path: path.to_path_buf(),
-                    topic: roles.depth.name.clone(),
-                    index: index as u64,
-                    message: format!(
-                        "depth is {}x{} but CameraInfo says {w_img}x{h_img}",
-                        depth.width, depth.height
-                    ),
-                });
-            }
+            let depth = decode_depth_frame(&m, &at, size)?;
             let d = match &depth.data {
                 DepthData::U16(v) => Depth::U16 {
                     data: v,
@@ -124,12 +253,13 @@ pub fn sample_frames(
                 DepthData::F32(v) => Depth::F32(v),
             };
             on_frame();
-            let cloud = match sampler.sample_with(d, &wanted[slot].extrinsic) {
+            let w = &wanted[slot];
+            let cloud = match sampler.sample_with(d, &w.extrinsic) {
                 Ok(c) => c,
-                Err(CloudError::TooFewPoints { .. }) => {
-                    results[slot] = Some(FrameResult::TooFewPoints);
-                    if let Some(c) = wanted[slot].color {
-                        release(&mut color_need, &mut colors_ready, c);
+                Err(CloudError::TooFewPoints { valid, needed }) => {
+                    results[slot] = Some(FrameResult::TooFewPoints { valid, needed });
+                    if let Some(c) = w.color {
+                        join.release(c);
                     }
                     continue;
                 }
@@ -137,80 +267,36 @@ pub fn sample_frames(
                     return Err(IngestError::Cloud {
                         path: path.to_path_buf(),
                         topic: roles.depth.name.clone(),
-                        index: index as u64,
+                        index: m.topic_index,
                         source: Box::new(source),
                     });
                 }
             };
-            match wanted[slot].color {
-                None => {
-                    results[slot] = Some(FrameResult::Cloud {
-                        cloud,
-                        colors: None,
-                    })
+            results[slot] = match (w.color, roles.color.as_ref()) {
+                (Some(c), Some(role)) => {
+                    let color_at = At {
+                        path,
+                        role,
+                        index: c as u64,
+                    };
+                    join.cloud(slot, c, cloud, &color_at)?
                 }
-                Some(c) => match colors_ready.get(&c) {
-                    Some(img) => {
-                        let colors = Some(colors_of(&cloud, img));
-                        results[slot] = Some(FrameResult::Cloud { cloud, colors });
-                        release(&mut color_need, &mut colors_ready, c);
-                    }
-                    None => {
-                        clouds_waiting.insert(slot, (c, cloud));
-                    }
-                },
-            }
-        } else {
-            let index = color_i;
-            color_i += 1;
-            if !color_need.contains_key(&index) {
+                _ => Some(FrameResult::Cloud {
+                    cloud,
+                    colors: None,
+                }),
+            };
+        } else if let Some(role) = roles.color.as_ref() {
+            if !join.needs(index) {
                 continue;
             }
-            let Some(role) = roles.color.as_ref() else {
-                continue;
+            let at = At {
+                path,
+                role,
+                index: m.topic_index,
             };
-            let at_err = |source| IngestError::Message {
-                path: path.to_path_buf(),
-                topic: role.name.clone(),
-                index: index as u64,
-                source: Box::new(source),
-            };
-            let img = match role.kind {
-                Kind::Image => decode_color(&Image::decode(&m.data).map_err(at_err)?),
-                _ => decode_compressed_color(&CompressedImage::decode(&m.data).map_err(at_err)?),
-            }
-            .map_err(at_err)?;
-            if (img.width, img.height) != (w_img, h_img) {
-                return Err(IngestError::Value {
-                    path: path.to_path_buf(),
-                    topic: role.name.clone(),
-                    index: index as u64,
-                    message: format!(
-                        "colour is {}x{} but depth is {w_img}x{h_img}: colour must be registered \
-                         to depth (e.g. aligned_depth_to_color) to colour the points",
-                        img.width, img.height
-                    ),
-                });
-            }
-            let waiting: Vec<usize> = clouds_waiting
-                .iter()
-                .filter(|(_, (c, _))| *c == index)
-                .map(|(slot, _)| *slot)
-                .collect();
-            for slot in waiting {
-                if let Some((_, cloud)) = clouds_waiting.remove(&slot) {
-                    let colors = Some(colors_of(&cloud, &img));
-                    results[slot] = Some(FrameResult::Cloud { cloud, colors });
-                    if let Some(n) = color_need.get_mut(&index) {
-                        *n -= 1;
-                    }
-                }
-            }
-            if color_need.get(&index).is_some_and(|n| *n > 0) {
-                colors_ready.insert(index, img);
-            } else {
-                color_need.remove(&index);
-            }
+            let img = decode_color_frame(&m, &at, size)?;
+            join.image(index, img, &at, &mut results)?;
         }
     }
     results
@@ -229,12 +315,39 @@ pub fn sample_frames(
         .collect()
 }
 
-fn release(need: &mut HashMap<usize, usize>, ready: &mut HashMap<usize, RgbImage>, c: usize) {
-    if let Some(n) = need.get_mut(&c) {
-        *n = n.saturating_sub(1);
-        if *n == 0 {
-            need.remove(&c);
-            ready.remove(&c);
-        }
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A colour image shorter than its declared size cannot colour a pixel past its end: an
+    /// error naming the colour message, not a black point.
+    #[test]
+    fn a_pixel_outside_the_colour_image_is_an_error() {
+        let role = Role {
+            topic: 1,
+            name: "/camera/color/image_raw".into(),
+            kind: Kind::Image,
+        };
+        let at = At {
+            path: Path::new("bag.mcap"),
+            role: &role,
+            index: 7,
+        };
+        let img = RgbImage {
+            width: 2,
+            height: 2,
+            data: vec![10, 20, 30, 40, 50, 60],
+        };
+        assert_eq!(
+            colors_of(&[1, 0], &img, &at).unwrap(),
+            vec![[40, 50, 60], [10, 20, 30]]
+        );
+        let e = colors_of(&[0, 3], &img, &at).unwrap_err().to_string();
+        assert!(e.contains("bag.mcap"), "{e}");
+        assert!(
+            e.contains("message 7 of topic /camera/color/image_raw"),
+            "{e}"
+        );
+        assert!(e.contains("pixel 3"), "{e}");
     }
 }

@@ -9,6 +9,7 @@ mod batch;
 mod episode;
 mod error;
 mod frames;
+mod plan;
 mod roles;
 mod scan;
 
@@ -18,3 +19,4 @@ pub use batch::{
 };
 pub use episode::{IngestedEpisode, ingest_bag};
 pub use error::IngestError;
+pub use plan::{ExtrinsicSource, IngestPlan};

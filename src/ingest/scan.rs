@@ -164,18 +164,17 @@ pub fn scan(
     };
     let all = roles.all();
     let topics: Vec<usize> = all.iter().map(|r| r.topic).collect();
-    let mut counts = vec![0u64; bag.topics().len()];
     let src = cfg.time_source;
     for m in bag.messages_of(&topics) {
         let m = m?;
-        let index = counts.get(m.topic).copied().unwrap_or(0);
-        if let Some(c) = counts.get_mut(m.topic) {
-            *c += 1;
-        }
         let Some(role) = all.iter().copied().find(|r| r.topic == m.topic) else {
             continue;
         };
-        let at = At { path, role, index };
+        let at = At {
+            path,
+            role,
+            index: m.topic_index,
+        };
         if role.topic == roles.depth.topic {
             scan.depth
                 .push(stamp(&image_header(role, &m, &at)?, &m, src));

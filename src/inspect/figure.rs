@@ -361,8 +361,8 @@ fn extent<'a>(points: impl Iterator<Item = &'a [f32; 3]>) -> Option<([f64; 3], [
     any.then_some((lo, hi))
 }
 
-/// Draws the figure of decoded clouds.
-pub fn render_figure(clouds: &EpisodeClouds, opts: &FigureOptions) -> Result<Figure> {
+/// The rows and colouring asked for, checked against the episode.
+fn check_request(clouds: &EpisodeClouds, opts: &FigureOptions) -> Result<(Vec<usize>, ColorMode)> {
     let episode = clouds.episode;
     if clouds.is_empty() {
         return Err(InspectError::Episode {
@@ -410,39 +410,58 @@ pub fn render_figure(clouds: &EpisodeClouds, opts: &FigureOptions) -> Result<Fig
             });
         }
     };
+    Ok((frames, color))
+}
 
-    // The raw box: everything drawn in raw panels, over the whole episode.
-    let canon = clouds.canonical.as_ref();
-    let origins = canon.map(|c| c.translation.as_slice()).unwrap_or_default();
-    let (lo, hi) =
-        extent(clouds.points.iter().chain(&clouds.ee).chain(origins)).ok_or_else(|| {
-            InspectError::Episode {
-                episode,
-                reason: "no finite point".into(),
-            }
-        })?;
-    let raw_center: [f64; 3] = std::array::from_fn(|k| (lo[k] + hi[k]) / 2.0);
-    let raw_half = (0..3)
-        .map(|k| (hi[k] - lo[k]) / 2.0 * PAD)
-        .fold(MIN_HALF, f64::max);
-    let raw_z = extent(clouds.points.iter()).map(|(l, h)| (l[2], h[2]));
-    let canonical_half = canon.map(|c| {
-        c.points
-            .iter()
-            .chain(&c.ee)
-            .flatten()
-            .filter(|v| v.is_finite())
-            .fold(0.0f64, |m, v| m.max(f64::from(v.abs())))
-            .max(MIN_HALF / PAD)
-            * PAD
-    });
-    let canon_z = canon.and_then(|c| extent(c.points.iter()).map(|(l, h)| (l[2], h[2])));
+/// The panels' boxes, over the whole episode (so motion between rows is visible).
+struct Boxes {
+    raw_center: [f64; 3],
+    raw_half: f64,
+    /// z range of the raw points (height colouring).
+    raw_z: Option<(f64, f64)>,
+    canonical_half: Option<f64>,
+    canon_z: Option<(f64, f64)>,
+}
 
-    let cols: usize = if canon.is_some() { 4 } else { 2 };
-    let panel = opts.panel;
+impl Boxes {
+    fn of(clouds: &EpisodeClouds) -> Result<Boxes> {
+        // The raw box: everything drawn in raw panels.
+        let canon = clouds.canonical.as_ref();
+        let origins = canon.map(|c| c.translation.as_slice()).unwrap_or_default();
+        let (lo, hi) =
+            extent(clouds.points.iter().chain(&clouds.ee).chain(origins)).ok_or_else(|| {
+                InspectError::Episode {
+                    episode: clouds.episode,
+                    reason: "no finite point".into(),
+                }
+            })?;
+        let canonical_half = canon.map(|c| {
+            c.points
+                .iter()
+                .chain(&c.ee)
+                .flatten()
+                .filter(|v| v.is_finite())
+                .fold(0.0f64, |m, v| m.max(f64::from(v.abs())))
+                .max(MIN_HALF / PAD)
+                * PAD
+        });
+        Ok(Boxes {
+            raw_center: std::array::from_fn(|k| (lo[k] + hi[k]) / 2.0),
+            raw_half: (0..3)
+                .map(|k| (hi[k] - lo[k]) / 2.0 * PAD)
+                .fold(MIN_HALF, f64::max),
+            raw_z: extent(clouds.points.iter()).map(|(l, h)| (l[2], h[2])),
+            canonical_half,
+            canon_z: canon.and_then(|c| extent(c.points.iter()).map(|(l, h)| (l[2], h[2]))),
+        })
+    }
+}
+
+/// The blank figure with its column bars (grey raw, blue canonical).
+fn canvas(panel: u32, cols: usize, rows: usize) -> Result<Image> {
     let (last, _) = panel_origin(panel, 0, cols - 1);
     let width = last.saturating_add(panel).saturating_add(GAP);
-    let (_, height) = panel_origin(panel, frames.len(), 0);
+    let (_, height) = panel_origin(panel, rows, 0);
     if u64::from(width) * u64::from(height) > MAX_IMAGE_PIXELS {
         return Err(InspectError::Option {
             key: "panel",
@@ -461,20 +480,33 @@ pub fn render_figure(clouds: &EpisodeClouds, opts: &FigureOptions) -> Result<Fig
             bar,
         );
     }
+    Ok(img)
+}
 
-    let identity = [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0];
-    for (row, &f) in frames.iter().enumerate() {
-        let (_, y) = panel_origin(panel, row, 0);
-        // Frame number, scale 2 (10 px tall), vertically centred on the row.
-        let label_y = i64::from(y) + i64::from(panel / 2) - 5;
-        img.number(f as u64, 4, label_y, 2, BLACK);
+/// One row's place and contents: frame `f` of the episode drawn in row `row`.
+struct Row<'a> {
+    clouds: &'a EpisodeClouds,
+    boxes: &'a Boxes,
+    color: ColorMode,
+    panel: u32,
+    row: usize,
+    f: usize,
+}
 
-        let raw_colors = match color {
-            ColorMode::Stored => clouds.frame_colors(f).map(Coloring::Stored),
+impl Row<'_> {
+    fn coloring(&self, height: Option<(f64, f64)>) -> Coloring<'_> {
+        let stored = match self.color {
+            ColorMode::Stored => self.clouds.frame_colors(self.f).map(Coloring::Stored),
             _ => None,
         };
+        stored.unwrap_or(height_coloring(height))
+    }
+
+    /// Top and side of the raw cloud, with the EE cross and the canonical frame T_t.
+    fn draw_raw(&self, img: &mut Image) {
+        let (clouds, b, f) = (self.clouds, self.boxes, self.f);
         let ee = clouds.ee.get(f).map(|p| p.map(f64::from));
-        let t_frame = canon.and_then(|c| {
+        let t_frame = clouds.canonical.as_ref().and_then(|c| {
             Some((
                 c.translation.get(f)?.map(f64::from),
                 c.rotation.get(f)?.map(f64::from),
@@ -483,65 +515,91 @@ pub fn render_figure(clouds: &EpisodeClouds, opts: &FigureOptions) -> Result<Fig
         for (col, view) in [View::Top, View::Side].into_iter().enumerate() {
             let proj = Projection {
                 view,
-                center: raw_center,
-                half: raw_half,
-                size: panel,
+                center: b.raw_center,
+                half: b.raw_half,
+                size: self.panel,
                 margin: PANEL_MARGIN,
             };
-            let coloring = raw_colors.unwrap_or(height_coloring(raw_z));
             let mut p = blank_panel(&proj);
-            draw_points(&mut p, &proj, clouds.frame_points(f), coloring);
+            draw_points(
+                &mut p,
+                &proj,
+                clouds.frame_points(f),
+                self.coloring(b.raw_z),
+            );
             if let Some((origin, rot)) = t_frame {
-                draw_frame(&mut p, &proj, origin, rot, AXIS_FRACTION * raw_half);
+                draw_frame(&mut p, &proj, origin, rot, AXIS_FRACTION * b.raw_half);
             }
             if let Some(e) = ee {
                 let (x, y) = proj.to_pixel(e);
                 p.cross(x, y, 6.0, BLACK);
             }
-            let (x, y) = panel_origin(panel, row, col);
+            let (x, y) = panel_origin(self.panel, self.row, col);
             img.blit(&p, i64::from(x), i64::from(y));
         }
-        let (Some(c), Some(half)) = (canon, canonical_half) else {
-            continue;
+    }
+
+    /// Top and side of the canonical cloud, with its EE cross and the identity frame at 0.
+    fn draw_canonical(&self, img: &mut Image) {
+        let (Some(c), Some(half)) = (self.clouds.canonical.as_ref(), self.boxes.canonical_half)
+        else {
+            return;
         };
-        let canon_colors = match color {
-            ColorMode::Stored => clouds.frame_colors(f).map(Coloring::Stored),
-            _ => None,
-        };
+        let identity = [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0];
         for (k, view) in [View::Top, View::Side].into_iter().enumerate() {
             let proj = Projection {
                 view,
                 center: [0.0; 3],
                 half,
-                size: panel,
+                size: self.panel,
                 margin: PANEL_MARGIN,
             };
-            let coloring = canon_colors.unwrap_or(height_coloring(canon_z));
             let mut p = blank_panel(&proj);
-            draw_points(
-                &mut p,
-                &proj,
-                slice_frame(&c.points, f, clouds.n_points),
-                coloring,
-            );
+            let points = slice_frame(&c.points, self.f, self.clouds.n_points);
+            draw_points(&mut p, &proj, points, self.coloring(self.boxes.canon_z));
             draw_frame(&mut p, &proj, [0.0; 3], identity, AXIS_FRACTION * half);
-            if let Some(e) = c.ee.get(f) {
+            if let Some(e) = c.ee.get(self.f) {
                 let (x, y) = proj.to_pixel(e.map(f64::from));
                 p.cross(x, y, 6.0, BLACK);
             }
-            let (x, y) = panel_origin(panel, row, 2 + k);
+            let (x, y) = panel_origin(self.panel, self.row, 2 + k);
             img.blit(&p, i64::from(x), i64::from(y));
         }
     }
+}
+
+/// Draws the figure of decoded clouds.
+pub fn render_figure(clouds: &EpisodeClouds, opts: &FigureOptions) -> Result<Figure> {
+    let (frames, color) = check_request(clouds, opts)?;
+    let boxes = Boxes::of(clouds)?;
+    let canonical = clouds.canonical.is_some();
+    let panel = opts.panel;
+    let mut img = canvas(panel, if canonical { 4 } else { 2 }, frames.len())?;
+    for (row, &f) in frames.iter().enumerate() {
+        let (_, y) = panel_origin(panel, row, 0);
+        // Frame number, scale 2 (10 px tall), vertically centred on the row.
+        let label_y = i64::from(y) + i64::from(panel / 2) - 5;
+        img.number(f as u64, 4, label_y, 2, BLACK);
+        let r = Row {
+            clouds,
+            boxes: &boxes,
+            color,
+            panel,
+            row,
+            f,
+        };
+        r.draw_raw(&mut img);
+        r.draw_canonical(&mut img);
+    }
     Ok(Figure {
         image: img,
-        episode,
+        episode: clouds.episode,
         frames,
-        canonical: canon.is_some(),
+        canonical,
         color,
-        raw_center,
-        raw_half,
-        canonical_half,
+        raw_center: boxes.raw_center,
+        raw_half: boxes.raw_half,
+        canonical_half: boxes.canonical_half,
         panel,
     })
 }

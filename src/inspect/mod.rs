@@ -48,7 +48,7 @@ pub enum InspectError {
     Episode { episode: usize, reason: String },
     #[error("option `{key}`: {reason}")]
     Option { key: &'static str, reason: String },
-    #[error("{path}: png: {source}")]
+    #[error("{path}: png")]
     Png {
         path: PathBuf,
         #[source]
@@ -77,7 +77,7 @@ pub enum InspectError {
     /// A result table could not be written out.
     #[error("result table: {message}")]
     Table { message: String },
-    #[error("{path}: {source}")]
+    #[error("{path}")]
     Io {
         path: PathBuf,
         #[source]

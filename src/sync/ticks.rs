@@ -42,12 +42,24 @@ pub struct TickPlan {
     pub t0_ns: i64,
 }
 
-/// Checks `rate_hz` (see [`SyncError::BadRate`]).
-pub fn check_rate(rate_hz: f64) -> Result<(), SyncError> {
-    if rate_hz.is_finite() && rate_hz > 0.0 && rate_hz <= MAX_RATE_HZ {
-        Ok(())
-    } else {
-        Err(SyncError::BadRate { rate_hz })
+/// A tick rate that can be used: finite, > 0 and at most 1e9 Hz (ticks at least 1 ns apart).
+/// The only way to [`assign_ticks`], so a bad rate is an error where it is read (the pipeline
+/// file's `ingest.rate_hz`), never a silent "no tick took any frame".
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct TickRate(f64);
+
+impl TickRate {
+    pub fn new(rate_hz: f64) -> Result<TickRate, SyncError> {
+        if rate_hz.is_finite() && rate_hz > 0.0 && rate_hz <= MAX_RATE_HZ {
+            Ok(TickRate(rate_hz))
+        } else {
+            Err(SyncError::BadRate { rate_hz })
+        }
+    }
+
+    /// Ticks per second.
+    pub fn hz(self) -> f64 {
+        self.0
     }
 }
 
@@ -92,12 +104,10 @@ fn tick_of_offset(d: i128, rate_hz: f64) -> u64 {
 /// - Equal stamps: the later message (higher index) wins; the other is superseded.
 /// - Ticks with no frame up to the last kept tick are gaps: absent from `frames`, counted in
 ///   `empty_ticks`.
-///
-/// Errors only on a bad rate; use [`assign_ticks`] when the rate is already validated.
-pub fn try_assign_ticks(depth_stamps: &[i64], rate_hz: f64) -> Result<TickPlan, SyncError> {
-    check_rate(rate_hz)?;
+pub fn assign_ticks(depth_stamps: &[i64], rate: TickRate) -> TickPlan {
+    let rate_hz = rate.hz();
     let Some(&t0) = depth_stamps.iter().min() else {
-        return Ok(TickPlan::default());
+        return TickPlan::default();
     };
     // (tick, stamp, index): sorting puts each tick's winner (newest stamp, then latest index) last.
     let mut keyed: Vec<(u64, i64, usize)> = depth_stamps
@@ -122,23 +132,12 @@ pub fn try_assign_ticks(depth_stamps: &[i64], rate_hz: f64) -> Result<TickPlan, 
     }
     let kept = frames.len() as u64;
     let span = frames.last().map_or(0, |f| f.tick.saturating_add(1));
-    Ok(TickPlan {
+    TickPlan {
         empty_ticks: span.saturating_sub(kept),
         superseded_frames: (depth_stamps.len() as u64).saturating_sub(kept),
         frames,
         t0_ns: t0,
-    })
-}
-
-/// [`try_assign_ticks`] for a validated rate (the pipeline file checks `rate_hz`). With a bad
-/// rate it keeps nothing: every frame is counted as superseded, so the loss shows in the summary
-/// instead of a panic.
-pub fn assign_ticks(depth_stamps: &[i64], rate_hz: f64) -> TickPlan {
-    try_assign_ticks(depth_stamps, rate_hz).unwrap_or_else(|_| TickPlan {
-        superseded_frames: depth_stamps.len() as u64,
-        t0_ns: depth_stamps.iter().copied().min().unwrap_or(0),
-        ..TickPlan::default()
-    })
+    }
 }
 
 /// The `timestamp` column of tick k: k / rate_hz seconds since t_0 (f64; the writer rounds it

@@ -46,6 +46,6 @@ pub enum SynthError {
     Recorder(String),
     #[error("{path}: {message}")]
     Input { path: String, message: String },
-    #[error("{0}")]
+    #[error(transparent)]
     Io(#[from] std::io::Error),
 }

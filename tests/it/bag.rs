@@ -158,6 +158,22 @@ fn every_real_bag_opens_streams_and_matches_its_metadata() {
             // Every real bag here is CDR: the little-endian encapsulation header.
             assert_eq!(&m.data[..2], &[0x00, 0x01], "{name}: message {i}");
         }
+        // "message K of topic T": K counts T's messages in bag order, with or without a filter.
+        let mut next = vec![0u64; bag.topics().len()];
+        for m in &msgs {
+            assert_eq!(m.topic_index, next[m.topic], "{name}");
+            next[m.topic] += 1;
+        }
+        let last = bag.topics().len() - 1;
+        let only: Vec<u64> = bag
+            .messages_of(&[last])
+            .map(|m| m.unwrap().topic_index)
+            .collect();
+        assert_eq!(
+            only,
+            (0..next[last]).collect::<Vec<_>>(),
+            "{name}: filtered"
+        );
         // Within each file, time never goes backwards (sqlite: ORDER BY timestamp; these mcap
         // files were written in order).
         for w in msgs.windows(2) {
@@ -748,8 +764,25 @@ fn a_corrupt_message_is_one_error_item() {
         .collect();
     assert_eq!(errs.len(), 1, "{errs:?}");
     assert!(errs[0].contains("z_0.db3"), "{}", errs[0]);
-    assert!(errs[0].contains("message 4"), "{}", errs[0]);
-    assert!(errs[0].contains("/chatter"), "{}", errs[0]);
+    // Row id 5 is stream message 4, the third /chatter message (i = 1, 2, 4): one wording of
+    // "which message" everywhere, the index among the topic's messages.
+    assert!(
+        errs[0].contains("message 2 of topic /chatter (0-based, in bag order)"),
+        "{}",
+        errs[0]
+    );
+    // The next /chatter message keeps its own index: the failed one still counted.
+    let after: Vec<&RawMessage> = items
+        .iter()
+        .filter_map(|r| r.as_ref().ok())
+        .filter(|m| bag.topics()[m.topic].name == "/chatter")
+        .collect();
+    assert_eq!(
+        after.iter().map(|m| m.topic_index).collect::<Vec<_>>(),
+        (0..after.len() as u64 + 1)
+            .filter(|&k| k != 2)
+            .collect::<Vec<_>>()
+    );
 }
 
 #[test]

@@ -71,7 +71,7 @@ fn defaults_are_the_documented_ones() {
 #[test]
 fn resolved_toml_round_trips() {
     let p = parse(MINIMAL).unwrap();
-    let text = p.resolved_toml();
+    let text = p.resolved_toml().unwrap();
     let back = parse(&text).unwrap();
     assert_eq!(p, back);
     assert!(text.contains("n_points = 1024"), "{text}");

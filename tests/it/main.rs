@@ -6,6 +6,7 @@ mod canon_stage;
 mod cloud;
 mod config;
 mod dataset;
+mod faults_input;
 mod geometry;
 mod ingest;
 mod inspect;

@@ -43,7 +43,7 @@ pub fn canonicalize(
         clouds,
         canonical,
         &pipeline.canon,
-        &pipeline.resolved_toml(),
+        &pipeline.resolved_toml().unwrap(),
         &CanonOptions::default(),
         &mut |_| {},
     )

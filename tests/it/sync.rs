@@ -16,6 +16,11 @@ const MS: i64 = 1_000_000;
 /// A realistic ROS epoch stamp (2023-11), so offsets are tested away from 0.
 const BASE: i64 = 1_700_000_000_123_456_789;
 
+/// A checked tick rate.
+fn hz(rate: f64) -> TickRate {
+    TickRate::new(rate).unwrap()
+}
+
 fn rng(seed: u64) -> ChaCha8Rng {
     ChaCha8Rng::seed_from_u64(seed)
 }
@@ -41,7 +46,7 @@ fn camera_15hz_into_10hz_ticks() {
         .map(|i| BASE + (i as f64 * 1e9 / 15.0).round() as i64)
         .collect();
     assert_eq!(stamps[3] - BASE, 200 * MS); // exactly on t_2
-    let plan = assign_ticks(&stamps, 10.0);
+    let plan = assign_ticks(&stamps, hz(10.0));
     assert_eq!(plan.t0_ns, BASE);
     assert_eq!(
         picks(&plan)[..7],
@@ -70,7 +75,7 @@ fn window_edges_are_half_open() {
         BASE + 200 * MS - 1, // 5: tick 2, supersedes 4
         BASE + 200 * MS + 1, // 6: tick 3
     ];
-    let plan = assign_ticks(&stamps, 10.0);
+    let plan = assign_ticks(&stamps, hz(10.0));
     assert_eq!(picks(&plan), [(0, 0), (1, 3), (2, 5), (3, 6)]);
     assert_eq!(plan.superseded_frames, 3);
     assert_eq!(plan.empty_ticks, 0);
@@ -79,7 +84,7 @@ fn window_edges_are_half_open() {
 #[test]
 fn gaps_are_counted_not_filled() {
     let stamps = [BASE, BASE + 100 * MS, BASE + 400 * MS, BASE + 450 * MS];
-    let plan = assign_ticks(&stamps, 10.0);
+    let plan = assign_ticks(&stamps, hz(10.0));
     // 450 ms lies in (400, 500]: tick 5. Ticks 2 and 3 are empty.
     assert_eq!(picks(&plan), [(0, 0), (1, 1), (4, 2), (5, 3)]);
     assert_eq!(plan.empty_ticks, 2);
@@ -89,7 +94,7 @@ fn gaps_are_counted_not_filled() {
 #[test]
 fn duplicates_go_to_the_later_message() {
     let stamps = [BASE, BASE + 50 * MS, BASE + 50 * MS, BASE, BASE + 150 * MS];
-    let plan = assign_ticks(&stamps, 10.0);
+    let plan = assign_ticks(&stamps, hz(10.0));
     assert_eq!(picks(&plan), [(0, 3), (1, 2), (2, 4)]);
     assert_eq!(plan.superseded_frames, 2);
 }
@@ -99,13 +104,13 @@ fn unsorted_input_gives_the_same_picks() {
     let sorted: Vec<i64> = (0..200)
         .map(|i| BASE + (i as f64 * 1e9 / 30.0).round() as i64 + (i % 7) * MS / 3)
         .collect();
-    let want = assign_ticks(&sorted, 10.0);
+    let want = assign_ticks(&sorted, hz(10.0));
     let mut r = rng(1);
     for _ in 0..20 {
         let mut order: Vec<usize> = (0..sorted.len()).collect();
         order.shuffle(&mut r);
         let shuffled: Vec<i64> = order.iter().map(|&i| sorted[i]).collect();
-        let got = assign_ticks(&shuffled, 10.0);
+        let got = assign_ticks(&shuffled, hz(10.0));
         assert_eq!(got.t0_ns, BASE); // the earliest stamp, not the first message
         assert_eq!(got.empty_ticks, want.empty_ticks);
         assert_eq!(got.superseded_frames, want.superseded_frames);
@@ -137,7 +142,7 @@ fn tick_rule_matches_brute_force() {
                 }
             })
             .collect();
-        let plan = assign_ticks(&stamps, rate as f64);
+        let plan = assign_ticks(&stamps, hz(rate as f64));
         let t0 = *stamps.iter().min().unwrap();
         let edge = |k: i64| t0 + (2 * k * 1_000_000_000 + rate) / (2 * rate);
         let last_tick = (0..)
@@ -164,20 +169,18 @@ fn tick_rule_matches_brute_force() {
     }
 }
 
+/// A bad rate is an error where the rate is read, never a plan that keeps nothing.
 #[test]
 fn empty_input_and_bad_rates() {
-    assert_eq!(assign_ticks(&[], 10.0), TickPlan::default());
+    assert_eq!(assign_ticks(&[], hz(10.0)), TickPlan::default());
     for rate in [0.0, -10.0, f64::NAN, f64::INFINITY, 2e9] {
-        assert!(matches!(
-            try_assign_ticks(&[BASE], rate),
-            Err(SyncError::BadRate { .. })
-        ));
-        let plan = assign_ticks(&[BASE, BASE + 1], rate);
-        assert!(plan.frames.is_empty());
-        assert_eq!(plan.superseded_frames, 2);
+        let e = TickRate::new(rate).unwrap_err();
+        assert!(matches!(e, SyncError::BadRate { .. }));
+        assert!(e.to_string().contains("rate_hz"), "{e}");
     }
+    assert_eq!(TickRate::new(1e9).unwrap().hz(), 1e9);
     // Extreme stamps neither overflow nor panic.
-    let plan = assign_ticks(&[i64::MIN, 0, i64::MAX], 10.0);
+    let plan = assign_ticks(&[i64::MIN, 0, i64::MAX], hz(10.0));
     assert_eq!(plan.frames.len(), 3);
     assert_eq!(plan.frames[0].tick, 0);
     assert_eq!(plan.frames[1].tick, 92_233_720_369); // ceil(2^63 ns / 100 ms)
