@@ -26,14 +26,10 @@ impl std::fmt::Display for MessageAt {
             (Some(topic), Some(index)) => write!(f, "{}", message_of_topic(index, topic)),
             (Some(topic), None) => write!(
                 f,
-                "a message on topic {topic} (not in the bag's topic list), after {} read",
+                "a message on topic {topic} (not in the bag's topic list), after {} messages read",
                 self.read
             ),
-            (None, _) => write!(
-                f,
-                "the message after {} read (its topic unknown)",
-                self.read
-            ),
+            (None, _) => write!(f, "after {} messages read", self.read),
         }
     }
 }
