@@ -66,6 +66,12 @@ struct Args {
     /// "tx ty tz qx qy qz qw" (the images stay the same). With --rgbd: the camera extrinsic.
     #[arg(long, allow_hyphen_values = true)]
     base_transform: Option<String>,
+    /// Also write the generator's values of every message (scene mode): per episode and topic,
+    /// in write order, what the generator put into each message (scripted poses, widths,
+    /// intrinsics, the camera extrinsic, hashes of the rendered pixels), for
+    /// `tests/python/check_samples.py --values`.
+    #[arg(long)]
+    values_out: Option<PathBuf>,
     /// Replace existing outputs.
     #[arg(long)]
     overwrite: bool,
@@ -109,6 +115,12 @@ fn real_main() -> anyhow::Result<()> {
     let compress = !args.no_compression;
 
     if let Some(folder) = &args.rgbd {
+        if args.values_out.is_some() {
+            bail!(
+                "--values-out is for scene mode: a packed folder's values are its own files \
+                 (tests/python/check_samples.py --rgbd compares with them)"
+            );
+        }
         let folder = RgbdFolder::load(folder)?;
         let container = match args.format {
             Format::Sqlite3 => Container::Sqlite3,
@@ -172,12 +184,26 @@ fn real_main() -> anyhow::Result<()> {
     };
     bar.set_prefix("canopy-synth");
     let mut bytes = 0u64;
-    write_set(&args.out, &options, |path| {
+    let manifest = write_set(&args.out, &options, |path| {
         bytes += size_of(path);
         bar.inc(1);
     })
     .with_context(|| format!("writing {}", args.out.display()))?;
     bar.finish_and_clear();
+    if let Some(path) = &args.values_out {
+        let episodes: serde_json::Map<String, serde_json::Value> = manifest
+            .episodes
+            .iter()
+            .map(|(name, m)| (name.clone(), serde_json::json!(m.values)))
+            .collect();
+        let values = serde_json::json!({
+            "generator": "canopy-synth",
+            "seed": args.seed,
+            "episodes": episodes,
+        });
+        let text = serde_json::to_string(&values).context("serializing the values")?;
+        std::fs::write(path, text + "\n").with_context(|| format!("writing {}", path.display()))?;
+    }
     if !args.quiet {
         println!(
             "canopy-synth: {} episodes ({}x{}, {:.1} s each) in {}: {:.1} MiB, {:.1} s",

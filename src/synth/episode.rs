@@ -3,6 +3,8 @@
 
 use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
+use serde_json::json;
+use sha2::{Digest, Sha256};
 
 use super::camera::{DepthNoise, Frame, Pinhole, look_at, render};
 use super::demo::{Demo, EpisodeLayout, scene_at};
@@ -11,6 +13,7 @@ use super::record::{Manifest, Recorder};
 use super::streams::{Publish, Rates, timeline};
 use super::{SynthError, topics};
 use crate::bag::BagWriter;
+use crate::dataset::provenance::hex;
 use crate::geometry::Se3;
 use crate::msg::{CameraInfo, Image, JointState, PoseStamped, TfMessage, image::pack_u16};
 
@@ -106,11 +109,32 @@ pub fn write_episode(
         let (log, stamp) = (ev.log_ns, ev.stamp_ns);
         match ev.what {
             Publish::TfStatic => {
-                let msg = tf_static(stamp, &g.compose(&settings.camera_to_base))?;
+                let camera_to_base = g.compose(&settings.camera_to_base);
+                let msg = tf_static(stamp, &camera_to_base)?;
                 rec.write(topics::TF_STATIC, log, &msg, None)?;
+                rec.note(
+                    topics::TF_STATIC,
+                    json!({
+                        "log_ns": log, "stamp_ns": stamp,
+                        "base_frame": topics::BASE_FRAME, "link_frame": topics::CAMERA_LINK,
+                        "optical_frame": topics::OPTICAL_FRAME,
+                        "camera_to_base": {
+                            "rotation": camera_to_base.rotation,
+                            "translation": camera_to_base.translation,
+                        },
+                    }),
+                );
             }
             Publish::CameraInfo(_) => {
                 rec.write(topics::CAMERA_INFO, log, &camera_info(stamp, cam)?, None)?;
+                rec.note(
+                    topics::CAMERA_INFO,
+                    json!({
+                        "log_ns": log, "stamp_ns": stamp, "frame_id": topics::OPTICAL_FRAME,
+                        "width": cam.width, "height": cam.height,
+                        "fx": cam.fx, "fy": cam.fy, "cx": cam.cx, "cy": cam.cy,
+                    }),
+                );
             }
             Publish::Depth(i) | Publish::Color(i) => {
                 let frame = match &rendered {
@@ -128,16 +152,32 @@ pub fn write_episode(
                         &rendered.insert((i, frame)).1
                     }
                 };
-                let (topic, encoding, step, pixels) = if matches!(ev.what, Publish::Depth(_)) {
-                    (
-                        topics::DEPTH,
-                        "16UC1",
-                        cam.width * 2,
-                        pack_u16(&frame.depth, false),
-                    )
-                } else {
-                    (topics::COLOR, "rgb8", cam.width * 3, frame.rgb.clone())
-                };
+                // The rendered values (u16 depth as little-endian bytes, rgb8 bytes), hashed
+                // before they are packed into the message.
+                let (topic, encoding, step, pixels, rendered_sha256, sum) =
+                    if matches!(ev.what, Publish::Depth(_)) {
+                        let mut h = Sha256::new();
+                        for v in &frame.depth {
+                            h.update(v.to_le_bytes());
+                        }
+                        (
+                            topics::DEPTH,
+                            "16UC1",
+                            cam.width * 2,
+                            pack_u16(&frame.depth, false),
+                            hex(&h.finalize()),
+                            frame.depth.iter().map(|&v| u64::from(v)).sum::<u64>(),
+                        )
+                    } else {
+                        (
+                            topics::COLOR,
+                            "rgb8",
+                            cam.width * 3,
+                            frame.rgb.clone(),
+                            hex(&Sha256::digest(&frame.rgb)),
+                            frame.rgb.iter().map(|&v| u64::from(v)).sum::<u64>(),
+                        )
+                    };
                 let msg = Image {
                     header: header(stamp, topics::OPTICAL_FRAME)?,
                     height: cam.height,
@@ -148,14 +188,34 @@ pub fn write_episode(
                     data: &pixels,
                 };
                 rec.write(topic, log, &msg, Some(&pixels))?;
+                rec.note(
+                    topic,
+                    json!({
+                        "log_ns": log, "stamp_ns": stamp, "frame_id": topics::OPTICAL_FRAME,
+                        "width": cam.width, "height": cam.height, "encoding": encoding,
+                        "values_sha256": rendered_sha256, "values_sum": sum,
+                    }),
+                );
             }
             Publish::Pose(_) => {
                 let tcp = g.compose(&demo.state(at(stamp)).tcp);
                 rec.write(topics::EE_POSE, log, &ee_pose(stamp, &tcp)?, None)?;
+                rec.note(
+                    topics::EE_POSE,
+                    json!({
+                        "log_ns": log, "stamp_ns": stamp, "frame_id": topics::BASE_FRAME,
+                        "position": tcp.translation, "rotation": tcp.rotation,
+                    }),
+                );
             }
             Publish::Gripper(_) => {
-                let msg = gripper(stamp, demo.state(at(stamp)).gripper_width)?;
+                let width = demo.state(at(stamp)).gripper_width;
+                let msg = gripper(stamp, width)?;
                 rec.write(topics::GRIPPER, log, &msg, None)?;
+                rec.note(
+                    topics::GRIPPER,
+                    json!({"log_ns": log, "stamp_ns": stamp, "width": width}),
+                );
             }
         }
     }

@@ -1,5 +1,6 @@
 //! Writes messages into a sink while keeping the per-topic manifest (counts and hashes) that
-//! independent readers check the bag against.
+//! independent readers check the bag against, and the generator's values of every message
+//! (noted by the generator from its own inputs, not read back from the serialized bytes).
 
 use std::collections::BTreeMap;
 
@@ -28,6 +29,10 @@ pub struct TopicManifest {
 #[derive(Debug, Clone, Default, PartialEq, Serialize)]
 pub struct Manifest {
     pub topics: BTreeMap<String, TopicManifest>,
+    /// Per topic, in write order, the values the generator put into each message (see
+    /// [`Recorder::note`]); `canopy-synth --values-out` writes them, `manifest.json` does not.
+    #[serde(skip)]
+    pub values: BTreeMap<String, Vec<serde_json::Value>>,
 }
 
 struct TopicLog {
@@ -42,6 +47,7 @@ struct TopicLog {
 pub struct Recorder<'s> {
     sink: &'s mut dyn BagWriter,
     logs: BTreeMap<String, TopicLog>,
+    values: BTreeMap<String, Vec<serde_json::Value>>,
 }
 
 impl<'s> Recorder<'s> {
@@ -49,7 +55,18 @@ impl<'s> Recorder<'s> {
         Recorder {
             sink,
             logs: BTreeMap::new(),
+            values: BTreeMap::new(),
         }
+    }
+
+    /// Notes the generator's values of the message just written on `topic` (from the
+    /// generator's inputs: the scripted pose, the rendered pixels, ...), for readers to compare
+    /// with what they decode.
+    pub fn note(&mut self, topic: &str, value: serde_json::Value) {
+        self.values
+            .entry(topic.to_string())
+            .or_default()
+            .push(value);
     }
 
     /// Registers `name` with message type `M`; `image` topics also hash their pixel bytes.
@@ -110,6 +127,7 @@ impl<'s> Recorder<'s> {
                     (name, m)
                 })
                 .collect(),
+            values: self.values,
         }
     }
 }

@@ -3,7 +3,8 @@
 //!
 //! Depth is published as `16UC1` with `is_bigendian = 1` (big-endian samples), so readers'
 //! byte-order path is exercised on real data; colour as the original JPEG/PNG file in a
-//! `CompressedImage`. The camera extrinsic is `camera_to_base` (identity by default).
+//! `CompressedImage` (or, with [`ColorPacking::Raw`], decoded into an `Image` of a raw
+//! encoding). The camera extrinsic is `camera_to_base` (identity by default).
 
 use std::path::{Path, PathBuf};
 
@@ -16,7 +17,8 @@ use super::{SynthError, topics};
 use crate::bag::BagWriter;
 use crate::geometry::{Se3, rz};
 use crate::msg::{
-    CameraInfo, CompressedImage, Image, JointState, PoseStamped, TfMessage, image::pack_u16,
+    CameraInfo, CompressedImage, Image, JointState, PoseStamped, TfMessage,
+    decode_compressed_color, image::pack_u16,
 };
 
 /// `intrinsics.json` of an RGB-D folder (unknown keys are ignored: they are documentation).
@@ -203,6 +205,45 @@ fn parse_pgm16(bytes: &[u8]) -> Result<(u32, u32, Vec<u16>), String> {
     Ok((w, h, values))
 }
 
+/// Raw `sensor_msgs/Image` colour encodings a packed folder can use.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum RawColor {
+    Rgb8,
+    Bgr8,
+    Rgba8,
+    Bgra8,
+}
+
+impl RawColor {
+    pub fn encoding(self) -> &'static str {
+        match self {
+            RawColor::Rgb8 => "rgb8",
+            RawColor::Bgr8 => "bgr8",
+            RawColor::Rgba8 => "rgba8",
+            RawColor::Bgra8 => "bgra8",
+        }
+    }
+
+    /// One pixel's bytes in this encoding (alpha 255).
+    fn pixel(self, [r, g, b]: [u8; 3]) -> Vec<u8> {
+        match self {
+            RawColor::Rgb8 => vec![r, g, b],
+            RawColor::Bgr8 => vec![b, g, r],
+            RawColor::Rgba8 => vec![r, g, b, 255],
+            RawColor::Bgra8 => vec![b, g, r, 255],
+        }
+    }
+}
+
+/// How a folder's colour files are published.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum ColorPacking {
+    /// The file's bytes as a `CompressedImage` on `topics::COLOR_COMPRESSED`.
+    Compressed,
+    /// Decoded (canopy's PNG / JPEG decoder) into an `Image` on `topics::COLOR`.
+    Raw(RawColor),
+}
+
 /// How a folder is packed.
 #[derive(Debug, Clone, PartialEq)]
 pub struct PackSettings {
@@ -210,6 +251,7 @@ pub struct PackSettings {
     pub camera_hz: f64,
     pub camera_to_base: Se3,
     pub start_ns: i64,
+    pub color: ColorPacking,
 }
 
 impl Default for PackSettings {
@@ -218,8 +260,30 @@ impl Default for PackSettings {
             camera_hz: 10.0,
             camera_to_base: Se3::identity(),
             start_ns: 1_765_000_000_000_000_000,
+            color: ColorPacking::Compressed,
         }
     }
+}
+
+/// A colour file decoded and re-encoded as a raw `Image` payload: (width, height, step, bytes).
+fn raw_color(
+    path: &Path,
+    bytes: &[u8],
+    raw: RawColor,
+) -> Result<(u32, u32, u32, Vec<u8>), SynthError> {
+    let msg = CompressedImage {
+        header: header(0, topics::OPTICAL_FRAME)?,
+        format: String::new(),
+        data: bytes,
+    };
+    let img = decode_compressed_color(&msg).map_err(|e| input_err(path, e.to_string()))?;
+    let data: Vec<u8> = img
+        .data
+        .chunks_exact(3)
+        .flat_map(|c| raw.pixel([c[0], c[1], c[2]]))
+        .collect();
+    let bpp = raw.pixel([0, 0, 0]).len() as u32;
+    Ok((img.width, img.height, img.width * bpp, data))
 }
 
 /// The scripted robot of a packed folder: the TCP circles slowly (radius 5 cm, yaw turning)
@@ -249,7 +313,12 @@ pub fn write_rgbd(
     rec.add_topic::<TfMessage>(topics::TF_STATIC, false)?;
     rec.add_topic::<CameraInfo>(topics::CAMERA_INFO, false)?;
     rec.add_topic::<Image>(topics::DEPTH, true)?;
-    rec.add_topic::<CompressedImage>(topics::COLOR_COMPRESSED, true)?;
+    match settings.color {
+        ColorPacking::Compressed => {
+            rec.add_topic::<CompressedImage>(topics::COLOR_COMPRESSED, true)?
+        }
+        ColorPacking::Raw(_) => rec.add_topic::<Image>(topics::COLOR, true)?,
+    }
     rec.add_topic::<PoseStamped>(topics::EE_POSE, false)?;
     rec.add_topic::<PoseStamped>(topics::TARGET_POSE, false)?;
     rec.add_topic::<JointState>(topics::GRIPPER, false)?;
@@ -332,23 +401,36 @@ pub fn write_rgbd(
                 rec.write(topics::DEPTH, log, &msg, Some(&pixels))?;
                 let bytes = std::fs::read(&paths.color)
                     .map_err(|e| input_err(&paths.color, e.to_string()))?;
-                let is_png = bytes.starts_with(b"\x89PNG");
-                let msg = CompressedImage {
-                    header: header(stamp, topics::OPTICAL_FRAME)?,
-                    format: if is_png {
-                        "rgb8; png compressed rgb8"
-                    } else {
-                        "rgb8; jpeg compressed bgr8"
+                let color_log = log + 1_000_000;
+                match settings.color {
+                    ColorPacking::Compressed => {
+                        let is_png = bytes.starts_with(b"\x89PNG");
+                        let msg = CompressedImage {
+                            header: header(stamp, topics::OPTICAL_FRAME)?,
+                            format: if is_png {
+                                "rgb8; png compressed rgb8"
+                            } else {
+                                "rgb8; jpeg compressed bgr8"
+                            }
+                            .into(),
+                            data: &bytes,
+                        };
+                        rec.write(topics::COLOR_COMPRESSED, color_log, &msg, Some(&bytes))?;
                     }
-                    .into(),
-                    data: &bytes,
-                };
-                rec.write(
-                    topics::COLOR_COMPRESSED,
-                    log + 1_000_000,
-                    &msg,
-                    Some(&bytes),
-                )?;
+                    ColorPacking::Raw(raw) => {
+                        let (cw, ch, step, pixels) = raw_color(&paths.color, &bytes, raw)?;
+                        let msg = Image {
+                            header: header(stamp, topics::OPTICAL_FRAME)?,
+                            height: ch,
+                            width: cw,
+                            encoding: raw.encoding().into(),
+                            is_bigendian: 0,
+                            step,
+                            data: &pixels,
+                        };
+                        rec.write(topics::COLOR, color_log, &msg, Some(&pixels))?;
+                    }
+                }
             }
         }
     }

@@ -393,6 +393,17 @@ fn vn_so3_is_equivariant_on_unrounded_clouds() {
         (f[0], f[1], diff)
     });
     assert_equivariant("vn so3 (unrounded clouds)", &rep, CASES / 10);
+    // README: points agree to 1.3e-12 and frames to 2.6e-12 on this path.
+    assert!(
+        rep.worst[0] <= 1e-11,
+        "vn f64: points differ by {:e}",
+        rep.worst[0]
+    );
+    assert!(
+        rep.worst[1] <= 3e-11,
+        "vn f64: frames differ by {:e}",
+        rep.worst[1]
+    );
 }
 
 #[test]

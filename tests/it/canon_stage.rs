@@ -156,10 +156,11 @@ fn moving_the_base_frame_moves_only_the_canonical_frames() {
             }
         }
     }
-    assert!(worst[0] <= 1e-5, "canonical points differ by {}", worst[0]);
-    assert!(worst[1] <= 1e-5, "canonical state differs by {}", worst[1]);
-    assert!(worst[2] <= 1e-5, "canonical action differs by {}", worst[2]);
-    assert!(worst[3] <= 1e-5, "T_t is not G T_t: {}", worst[3]);
+    // README: "worst 1.1e-7"; f32 storage rounds each value to ~6e-8.
+    assert!(worst[0] <= 1e-6, "canonical points differ by {}", worst[0]);
+    assert!(worst[1] <= 1e-6, "canonical state differs by {}", worst[1]);
+    assert!(worst[2] <= 1e-6, "canonical action differs by {}", worst[2]);
+    assert!(worst[3] <= 1e-6, "T_t is not G T_t: {}", worst[3]);
     eprintln!(
         "equivariance: {checked} of {rows} frames checked, worst {worst:?}, {swaps} tie swaps"
     );

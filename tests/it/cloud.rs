@@ -648,6 +648,15 @@ fn vec3(j: &serde_json::Value, key: &str) -> [f64; 3] {
     [0, 1, 2].map(|i| a[i].as_f64().unwrap())
 }
 
+/// The reference's `camera_to_base`: numpy's product of the `/tf_static` chain (base ->
+/// camera_link -> optical frame) of a bag packed with the reference's `base_transform`.
+fn extrinsic(j: &serde_json::Value) -> Extrinsic {
+    let e = &j["camera_to_base"];
+    let row = |i: usize| [0, 1, 2].map(|k| e["rotation"][i][k].as_f64().unwrap());
+    let rotation = [row(0), row(1), row(2)];
+    Extrinsic::new(rotation, vec3(e, "translation")).unwrap()
+}
+
 /// Loads a reference frame's depth and settings and deprojects + crops it with canopy.
 fn canopy_cloud(
     r: &Reference,
@@ -683,7 +692,9 @@ fn canopy_cloud(
         r.name
     );
     let bbox = CropBox::new(vec3(j, "crop_min"), vec3(j, "crop_max")).unwrap();
-    let cropped = transform_and_crop(&points, &Extrinsic::IDENTITY, &bbox).unwrap();
+    let cropped = transform_and_crop(&points, &extrinsic(j), &bbox).unwrap();
+    // The box cuts the scene: it is not the identity's keep-everything box of old.
+    assert!(cropped.len() * 10 < points.len() * 9, "{}", r.name);
     (k, depth, cropped, range, bbox)
 }
 
@@ -701,6 +712,18 @@ fn real_frames_match_open3d_farthest_point_down_sample() {
             "{}: valid count",
             r.name
         );
+        // Open3D's picks are the cropped points' base-frame coordinates, bit for bit.
+        let want_xyz: Vec<[u32; 3]> = j["picks_xyz"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|p| [0, 1, 2].map(|k| (p[k].as_f64().unwrap() as f32).to_bits()))
+            .collect();
+        let got_xyz: Vec<[u32; 3]> = u32s(j, "picks_sorted")
+            .iter()
+            .map(|&i| cloud.base[i as usize].map(f32::to_bits))
+            .collect();
+        assert_eq!(got_xyz, want_xyz, "{}: base-frame coordinates", r.name);
         let n = j["n_samples"].as_u64().unwrap() as usize;
         let start = j["start_index"].as_u64().unwrap() as usize;
         let want_set = u32s(j, "picks_sorted");
@@ -740,7 +763,7 @@ fn real_frame_sampler_end_to_end() {
         start: 0,
         pad: PadPolicy::Drop,
     };
-    let sampler = FrameSampler::new(k, range, Extrinsic::IDENTITY, bbox, cfg).unwrap();
+    let sampler = FrameSampler::new(k, range, extrinsic(&r.json), bbox, cfg).unwrap();
     let scale = f(&r.json, "depth_scale");
     let s = sampler
         .sample(Depth::U16 {
@@ -777,8 +800,10 @@ fn real_frame_sampler_end_to_end() {
         .unwrap();
     let open = CropBox::EVERYTHING;
     let t = crop_and_sample(&points, &moved, &open, &cfg).unwrap();
-    assert_eq!(t.pixel, s.pixel);
-    assert_eq!(t.base[0], moved.apply(s.cam[0]));
+    let o = crop_and_sample(&points, &extrinsic(&r.json), &open, &cfg).unwrap();
+    assert_eq!(t.pixel, o.pixel);
+    assert_ne!(t.pixel, s.pixel, "the reference's box cuts the scene");
+    assert_eq!(t.base[0], moved.apply(o.cam[0]));
     // Too few points for n: drop is an error naming the counts, pad repeats.
     let tiny = CropBox::new([-0.05, -0.05, 0.0], [0.05, 0.05, 10.0]).unwrap();
     let few = transform_and_crop(&points, &Extrinsic::IDENTITY, &tiny)

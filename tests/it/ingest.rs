@@ -3,22 +3,29 @@
 
 use crate::support::{repo, temp_dir};
 use std::collections::BTreeSet;
-use std::path::Path;
+use std::path::{Path, PathBuf};
 
 use canopy::config::{Control, Pipeline};
 use canopy::dataset::Dataset;
-use canopy::geometry::{Quat, matrix_from_rot6d};
+use canopy::geometry::{Quat, Se3, matrix_from_rot6d};
 use canopy::ingest::{
     BagStatus, IngestOptions, NoProgress, discover_inputs, ingest_bag, run_ingest,
 };
 use canopy::synth::demo::Demo;
-use canopy::synth::rgbd::{PackSettings, RgbdFolder, write_rgbd};
+use canopy::synth::rgbd::{ColorPacking, PackSettings, RawColor, RgbdFolder, write_rgbd};
 use canopy::synth::set::{AnyWriter, Container};
 use canopy::synth::{SynthSettings, random_layout, topics};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 
-fn rgbd_pipeline(depth_scale: f64, color: bool) -> Pipeline {
+/// A pipeline for packed real frames: the depth scale of the folder, the colour topic (if any),
+/// the extrinsic keys (`camera_to_base = ...` or `extrinsics = "tf"`) and the crop box.
+fn rgbd_pipeline(
+    depth_scale: f64,
+    color_topic: Option<&str>,
+    extrinsic: &str,
+    crop: ([f64; 3], [f64; 3]),
+) -> Pipeline {
     let text = format!(
         r#"
 [ingest]
@@ -32,28 +39,37 @@ action_topic = "{target}"
 depth_scale = {depth_scale}
 depth_min_m = 0.0
 depth_max_m = 10.0
-camera_to_base = {{ translation = [0.0, 0.0, 0.0], rotation_xyzw = [0.0, 0.0, 0.0, 1.0] }}
-crop_min = [-20.0, -20.0, 0.0]
-crop_max = [20.0, 20.0, 10.0]
+{extrinsic}
+crop_min = {min:?}
+crop_max = {max:?}
 n_points = 256
 "#,
         depth = topics::DEPTH,
-        color = if color {
-            format!("color_topic = \"{}\"", topics::COLOR_COMPRESSED)
-        } else {
-            String::new()
-        },
+        color = color_topic
+            .map(|t| format!("color_topic = \"{t}\""))
+            .unwrap_or_default(),
         info = topics::CAMERA_INFO,
         ee = topics::EE_POSE,
         grip = topics::GRIPPER,
         target = topics::TARGET_POSE,
+        min = crop.0,
+        max = crop.1,
     );
     Pipeline::from_toml(&text, Path::new("rgbd.toml")).unwrap()
 }
 
+const IDENTITY_EXTRINSIC: &str =
+    "camera_to_base = { translation = [0.0, 0.0, 0.0], rotation_xyzw = [0.0, 0.0, 0.0, 1.0] }";
+const KEEP_ALL: ([f64; 3], [f64; 3]) = ([-20.0, -20.0, 0.0], [20.0, 20.0, 10.0]);
+
 #[derive(serde::Deserialize)]
 struct Reference {
     frame: String,
+    crop_min: [f64; 3],
+    crop_max: [f64; 3],
+    /// `tx ty tz qx qy qz qw` of `camera_to_base`, as given to `canopy-synth --base-transform`.
+    base_transform: [f64; 7],
+    /// Open3D's picks in the base frame (f64 copies of the f32 values).
     picks_xyz: Vec<[f64; 3]>,
 }
 
@@ -66,30 +82,84 @@ fn bits(p: [f32; 3]) -> [u32; 3] {
     p.map(f32::to_bits)
 }
 
-/// Real frames packed into bags (big-endian 16UC1 depth, JPEG/PNG colour, identity extrinsic)
-/// give, frame by frame, exactly Open3D's farthest_point_down_sample picks on numpy's
-/// deprojection (tests/python/fps_reference.py): same frame count, same set of 256 points.
+/// `camera_to_base` from the 7 numbers, as `canopy-synth --base-transform` reads them.
+fn se3_of(v: &[f64; 7]) -> Se3 {
+    let q = Quat::from_array_xyzw([v[3], v[4], v[5], v[6]])
+        .normalized()
+        .unwrap();
+    Se3::from_quat_translation(&q, [v[0], v[1], v[2]])
+}
+
+fn frame_name(folder_name: &str, folder: &RgbdFolder, i: usize) -> String {
+    if folder.frames.len() == 1 {
+        folder_name.to_string()
+    } else {
+        let stem = folder.frames[i]
+            .depth
+            .file_stem()
+            .unwrap()
+            .to_string_lossy();
+        format!("{folder_name}_{stem}")
+    }
+}
+
+const REAL_FOLDERS: [(&str, Container); 3] = [
+    ("redwood_livingroom1", Container::Sqlite3),
+    ("slambook_joinmap_kinect", Container::Mcap),
+    ("tum_sample", Container::Sqlite3),
+];
+
+fn pack(dir: &Path, folder_name: &str, container: Container, settings: &PackSettings) -> PathBuf {
+    let folder = RgbdFolder::load(&repo(&format!("data_samples/real/rgbd/{folder_name}"))).unwrap();
+    let bag = dir.join(match container {
+        Container::Sqlite3 => folder_name.to_string(),
+        Container::Mcap => format!("{folder_name}.mcap"),
+    });
+    let mut w = AnyWriter::create(&bag, container, true, false).unwrap();
+    write_rgbd(w.sink(), &folder, settings).unwrap();
+    w.finish().unwrap()
+}
+
+/// Real frames packed into bags (big-endian 16UC1 depth, JPEG/PNG colour, a tilted camera whose
+/// extrinsic comes from `/tf_static`, a crop box that cuts the scene) give, frame by frame,
+/// exactly Open3D's farthest_point_down_sample picks on numpy's deprojection, transform and crop
+/// (tests/python/fps_reference.py, same box and `/tf_static`): same frame count, same set of 256
+/// base-frame points.
 #[test]
 fn real_frames_equal_the_open3d_reference() {
     let dir = temp_dir("ingest", "real");
-    let cases = [
-        ("redwood_livingroom1", Container::Sqlite3),
-        ("slambook_joinmap_kinect", Container::Mcap),
-        ("tum_sample", Container::Sqlite3),
-    ];
     let mut compared = 0;
-    for (folder_name, container) in cases {
+    let mut base_transform = None;
+    for (folder_name, container) in REAL_FOLDERS {
         let folder =
             RgbdFolder::load(&repo(&format!("data_samples/real/rgbd/{folder_name}"))).unwrap();
-        let bag = dir.join(match container {
-            Container::Sqlite3 => folder_name.to_string(),
-            Container::Mcap => format!("{folder_name}.mcap"),
-        });
-        let mut w = AnyWriter::create(&bag, container, true, false).unwrap();
-        write_rgbd(w.sink(), &folder, &PackSettings::default()).unwrap();
-        w.finish().unwrap();
-
-        let pipeline = rgbd_pipeline(folder.intrinsics.depth_scale, true);
+        let first = reference(&frame_name(folder_name, &folder, 0));
+        // One extrinsic for every reference, and not the identity.
+        assert_eq!(
+            *base_transform.get_or_insert(first.base_transform),
+            first.base_transform
+        );
+        let camera_to_base = se3_of(&first.base_transform);
+        assert!(
+            canopy::geometry::rotation_distance(
+                &camera_to_base.rotation,
+                &Se3::identity().rotation
+            ) > 0.5
+        );
+        let settings = PackSettings {
+            camera_to_base,
+            ..PackSettings::default()
+        };
+        let bag = pack(&dir, folder_name, container, &settings);
+        let pipeline = rgbd_pipeline(
+            folder.intrinsics.depth_scale,
+            Some(topics::COLOR_COMPRESSED),
+            &format!(
+                "extrinsics = \"tf\"\nbase_frame = \"{}\"",
+                topics::BASE_FRAME
+            ),
+            (first.crop_min, first.crop_max),
+        );
         let ep = ingest_bag(&bag, &pipeline.ingest, || {}).unwrap();
         assert_eq!(
             ep.frames.len(),
@@ -98,19 +168,10 @@ fn real_frames_equal_the_open3d_reference() {
         );
         assert_eq!(ep.drops.total(), 0);
         for (i, frame) in ep.frames.iter().enumerate() {
-            let name = if folder.frames.len() == 1 {
-                folder_name.to_string()
-            } else {
-                let stem = folder.frames[i]
-                    .depth
-                    .file_stem()
-                    .unwrap()
-                    .to_string_lossy()
-                    .into_owned();
-                format!("{folder_name}_{stem}")
-            };
+            let name = frame_name(folder_name, &folder, i);
             let r = reference(&name);
             assert_eq!(r.frame, name);
+            assert_eq!((r.crop_min, r.crop_max), (first.crop_min, first.crop_max));
             let want: BTreeSet<[u32; 3]> = r
                 .picks_xyz
                 .iter()
@@ -124,6 +185,173 @@ fn real_frames_equal_the_open3d_reference() {
         }
     }
     assert_eq!(compared, 8);
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
+/// One frame's stored points with their colours.
+type ColoredPoints = Vec<([f32; 3], [u8; 3])>;
+
+/// The colour encodings of the packed real frames: the JPEG/PNG files as `CompressedImage`, and
+/// decoded into raw `Image`s of every raw encoding.
+const COLOR_CASES: [(&str, ColorPacking); 5] = [
+    ("compressed", ColorPacking::Compressed),
+    ("rgb8", ColorPacking::Raw(RawColor::Rgb8)),
+    ("bgr8", ColorPacking::Raw(RawColor::Bgr8)),
+    ("rgba8", ColorPacking::Raw(RawColor::Rgba8)),
+    ("bgra8", ColorPacking::Raw(RawColor::Bgra8)),
+];
+
+/// Ingests the real frames with colour, once per colour encoding and folder (identity
+/// extrinsic, a box that keeps everything), into datasets under `$CANOPY_KEEP_COLORS` (kept,
+/// with `cases.json` naming each dataset's frame files, for `tests/python/check_colors.py`, which
+/// reads the frames with PIL and compares every stored colour with the pixel the point came from)
+/// or a temporary directory (removed). Checked here: every encoding stores the same points and
+/// the same colours as the compressed file (so `bgr8`/`bgra8` are swapped back and alpha dropped).
+#[test]
+fn keep_color_datasets_for_python_checks() {
+    let keep = std::env::var_os("CANOPY_KEEP_COLORS").map(PathBuf::from);
+    let root = keep.clone().unwrap_or_else(|| temp_dir("ingest", "colors"));
+    let mut cases = Vec::new();
+    for (folder_name, container) in REAL_FOLDERS {
+        let folder_dir = repo(&format!("data_samples/real/rgbd/{folder_name}"));
+        let folder = RgbdFolder::load(&folder_dir).unwrap();
+        let mut first: Option<Vec<ColoredPoints>> = None;
+        for (case, color) in COLOR_CASES {
+            let bags = root.join("bags").join(case);
+            let _ = std::fs::remove_dir_all(bags.join(folder_name));
+            let _ = std::fs::remove_file(bags.join(format!("{folder_name}.mcap")));
+            std::fs::create_dir_all(&bags).unwrap();
+            let settings = PackSettings {
+                color,
+                ..PackSettings::default()
+            };
+            let bag = pack(&bags, folder_name, container, &settings);
+            let topic = match color {
+                ColorPacking::Compressed => topics::COLOR_COMPRESSED,
+                ColorPacking::Raw(_) => topics::COLOR,
+            };
+            let pipeline = rgbd_pipeline(
+                folder.intrinsics.depth_scale,
+                Some(topic),
+                IDENTITY_EXTRINSIC,
+                KEEP_ALL,
+            );
+            let out = root.join(case).join(folder_name);
+            let _ = std::fs::remove_dir_all(&out);
+            crate::support::ingest(std::slice::from_ref(&bag), &pipeline, &out);
+            let ds = Dataset::open(&out).unwrap();
+            assert_eq!(ds.episodes().len(), 1);
+            let ep = ds.read_ingest_episode(0).unwrap();
+            assert_eq!(ep.frames.len(), folder.frames.len(), "{case} {folder_name}");
+            let got: Vec<ColoredPoints> = ep
+                .frames
+                .iter()
+                .map(|f| {
+                    let colors = f.colors.as_ref().expect("colours stored");
+                    assert_eq!((f.points.len(), colors.len()), (256, 256));
+                    f.points
+                        .iter()
+                        .copied()
+                        .zip(colors.iter().copied())
+                        .collect()
+                })
+                .collect();
+            match &first {
+                None => first = Some(got),
+                Some(want) => assert!(
+                    *want == got,
+                    "{case} {folder_name}: points or colours differ from the compressed file's"
+                ),
+            }
+            cases.push(serde_json::json!({
+                "case": case,
+                "encoding": match color {
+                    ColorPacking::Compressed => "compressed".to_string(),
+                    ColorPacking::Raw(r) => r.encoding().to_string(),
+                },
+                "folder": folder_dir,
+                "dataset": out,
+                "frames": folder.frames.iter().map(|f| serde_json::json!({
+                    "depth": f.depth, "color": f.color,
+                })).collect::<Vec<_>>(),
+            }));
+        }
+    }
+    assert_eq!(cases.len(), 15);
+    std::fs::write(
+        root.join("cases.json"),
+        serde_json::to_string_pretty(&serde_json::json!({ "cases": cases })).unwrap(),
+    )
+    .unwrap();
+    if keep.is_none() {
+        std::fs::remove_dir_all(&root).unwrap();
+    }
+}
+
+/// A colour image whose size differs from the depth image is an error naming the topic and both
+/// sizes (canopy does not rescale: a colour camera of another resolution is another camera,
+/// whose pixels do not line up with depth's without its own calibration).
+#[test]
+fn a_colour_image_of_another_size_is_an_error() {
+    let dir = temp_dir("ingest", "color_size");
+    let src = repo("data_samples/real/rgbd/tum_sample");
+    let folder_dir = dir.join("tum_half_color");
+    std::fs::create_dir_all(&folder_dir).unwrap();
+    for f in ["intrinsics.json", "depth.png"] {
+        std::fs::copy(src.join(f), folder_dir.join(f)).unwrap();
+    }
+    // The colour image at half resolution (every other pixel of every other row).
+    let decoder = png::Decoder::new(std::io::BufReader::new(
+        std::fs::File::open(src.join("color.png")).unwrap(),
+    ));
+    let mut reader = decoder.read_info().unwrap();
+    let mut buf = vec![0; reader.output_buffer_size().unwrap()];
+    let info = reader.next_frame(&mut buf).unwrap();
+    assert_eq!(
+        (info.width, info.height, info.color_type, info.bit_depth),
+        (640, 480, png::ColorType::Rgb, png::BitDepth::Eight)
+    );
+    let half: Vec<u8> = (0..240)
+        .flat_map(|v| (0..320).map(move |u| (2 * v * 640 + 2 * u) * 3))
+        .flat_map(|i| [buf[i], buf[i + 1], buf[i + 2]])
+        .collect();
+    let mut encoder = png::Encoder::new(
+        std::io::BufWriter::new(std::fs::File::create(folder_dir.join("color.png")).unwrap()),
+        320,
+        240,
+    );
+    encoder.set_color(png::ColorType::Rgb);
+    encoder.set_depth(png::BitDepth::Eight);
+    let mut writer = encoder.write_header().unwrap();
+    writer.write_image_data(&half).unwrap();
+    writer.finish().unwrap();
+    for (name, color) in [
+        ("compressed", ColorPacking::Compressed),
+        ("bgr8", ColorPacking::Raw(RawColor::Bgr8)),
+    ] {
+        let settings = PackSettings {
+            color,
+            ..PackSettings::default()
+        };
+        let bags = dir.join(name);
+        std::fs::create_dir_all(&bags).unwrap();
+        let folder = RgbdFolder::load(&folder_dir).unwrap();
+        let bag = bags.join("tum_half_color");
+        let mut w = AnyWriter::create(&bag, Container::Sqlite3, true, false).unwrap();
+        write_rgbd(w.sink(), &folder, &settings).unwrap();
+        let bag = w.finish().unwrap();
+        let topic = match color {
+            ColorPacking::Compressed => topics::COLOR_COMPRESSED,
+            ColorPacking::Raw(_) => topics::COLOR,
+        };
+        let pipeline = rgbd_pipeline(5000.0, Some(topic), IDENTITY_EXTRINSIC, KEEP_ALL);
+        let e = ingest_bag(&bag, &pipeline.ingest, || {})
+            .unwrap_err()
+            .to_string();
+        for want in [topic, "320x240", "640x480"] {
+            assert!(e.contains(want), "{name}: {e}");
+        }
+    }
     std::fs::remove_dir_all(&dir).unwrap();
 }
 

@@ -55,8 +55,15 @@ fn committed_samples_regenerate_byte_identical() {
         settings: SynthSettings::sample(),
     };
     let mut n = 0;
-    write_set(&out, &options, |_| n += 1).unwrap();
+    let manifest = write_set(&out, &options, |_| n += 1).unwrap();
     assert_eq!(n, 4);
+    // The generator noted its values (`canopy-synth --values-out`) for every message it wrote.
+    for (name, ep) in &manifest.episodes {
+        assert_eq!(ep.values.len(), ep.topics.len(), "{name}");
+        for (topic, t) in &ep.topics {
+            assert_eq!(ep.values[topic].len() as u64, t.count, "{name} {topic}");
+        }
+    }
     let committed = tree_hashes(&repo("data_samples/bags"));
     let fresh = tree_hashes(&out);
     assert_eq!(committed.len(), 7, "{committed:?}");

@@ -1,90 +1,81 @@
-"""Independent reference for canopy's deprojection + farthest point sampling, on real RGB-D frames.
+"""Independent reference for canopy's deprojection, camera -> base transform, crop and farthest point
+sampling, on real RGB-D frames.
 
-Made the committed files with (from the repository root):
+Made the committed files with (from the repository root, canopy-synth built):
 
     apt-get install libusb-1.0-0            # needed before `import open3d`
-    python3 -m venv /tmp/o3d && /tmp/o3d/bin/pip install numpy open3d pillow
-    /tmp/o3d/bin/python tests/python/fps_reference.py             # writes tests/data/fps_reference/*.json
+    python3 -m venv /tmp/o3d && /tmp/o3d/bin/pip install -r tests/python/requirements.txt
+    /tmp/o3d/bin/python tests/python/fps_reference.py --synth target/release/canopy-synth
+                                            # writes tests/data/fps_reference/*.json
+    /tmp/o3d/bin/python tests/python/fps_reference.py --synth ... --check
+                                            # recomputes and compares with the committed files (CI)
     /tmp/o3d/bin/python tests/python/fps_reference.py --bench     # times Open3D on the bench clouds
 
-For every frame under data_samples/real/rgbd/ it deprojects the depth image in numpy with the
-fixed f32 arithmetic of DESIGN.md ("Geometry conventions"):
-    xs[u] = (f32(u) - f32(cx)) / f32(fx),  ys[v] likewise,  z = f32(raw) / f32(depth_scale),
-    x = xs[u] * z,  y = ys[v] * z,
-keeps raw != 0 with 0 <= f64(z) <= 10 m in row-major pixel order, applies the identity extrinsic
-and a crop box that keeps the scene (inclusive, base frame = camera frame), and runs Open3D's
-`PointCloud.farthest_point_down_sample(256, start_index=0)` on the cropped list (as f64 copies of
-the f32 values). Open3D returns the picked points in index order, not selection order, so they are
-mapped back to indices of the cropped list (coordinates are unique in a depth frame: checked).
-Open3D's loop (cpp/open3d/geometry/PointCloud.cpp, FarthestPointDownSample) starts at
-`start_index` (default 0), keeps f64 min squared distances and takes the first (lowest-index)
-maximum: canopy's definition; its squared norm sums x, y, z in canopy's order (checked on a
-one-ulp case first). A second, numpy, textbook FPS gives the selection order and must
-give the same set.
+The camera extrinsic is not the identity and does not come from this script: `canopy-synth --rgbd
+--base-transform BASE_TRANSFORM` packs a folder into a bag, and the reference reads that bag's
+`/tf_static` (base -> camera_link -> optical frame) with rosbags and multiplies the chain in
+numpy (rgbd_ref.camera_to_base_from_tf: canopy's documented TF arithmetic). The camera looks
+down 28 degrees, turned 12 degrees, from 1.3 m; CROP_MIN/CROP_MAX keep a 2.6 x 2.2 x 1.3 m box of
+the scene in front of it (cutting 25-75% of each frame's points).
 
-Each tests/data/fps_reference/<frame>.json holds the frame's settings, `valid_count` (points after
-the depth test and the crop), `picks_sorted` (Open3D's picks as sorted indices into the cropped
-list), `picks_xyz` (Open3D's output points, index order) and `picks_in_order` (the numpy FPS,
-selection order). tests/it/cloud.rs reads the same depth
-files, runs canopy's fps (both versions) and asserts the same count and the same set (and order).
+For every frame under data_samples/real/rgbd/ it deprojects the depth image in numpy with canopy's
+fixed f32 arithmetic (rgbd_ref.deproject), keeps raw != 0 with 0 <= f64(z) <= 10 m in row-major
+pixel order, maps the points to the base frame with canopy's precision (f64 sums of the f32
+camera point, rounded to f32: rgbd_ref.to_base), keeps those inside the inclusive box compared in
+f64 (rgbd_ref.in_box; an f32 comparison would move points that lie on a face), and runs Open3D's
+`PointCloud.farthest_point_down_sample(256, start_index=0)` on the cropped list's camera-frame
+coordinates (as f64 copies of the f32 values; canopy samples in the camera frame too, so the picks
+do not depend on the extrinsic's rounding). Open3D returns the picked points in index order, not
+selection order, so they are mapped back to indices of the cropped list (coordinates are unique in
+a depth frame: checked). Open3D's loop (cpp/open3d/geometry/PointCloud.cpp,
+FarthestPointDownSample) starts at `start_index` (default 0), keeps f64 min squared distances and
+takes the first (lowest-index) maximum: canopy's definition; its squared norm sums x, y, z in
+canopy's order (checked on a one-ulp case first). A second, numpy, textbook FPS gives the
+selection order and must give the same set.
+
+Each tests/data/fps_reference/<frame>.json holds the frame's settings, the `base_transform`, the
+`/tf_static` transforms read back and the `camera_to_base` numpy made of them, `valid_count`
+(points after the depth test and the crop), `picks_sorted` (Open3D's picks as sorted indices into
+the cropped list), `picks_xyz` (their base-frame coordinates, f64 copies of the f32 values, index
+order), `picks_cam_xyz` (Open3D's output points: camera frame) and `picks_in_order` (the numpy FPS,
+selection order). tests/it/cloud.rs reads the same depth files, runs canopy's deprojection, crop
+and fps (both versions) with the same extrinsic and asserts the same count, set, order and
+coordinates; tests/it/ingest.rs packs the frames with the same `base_transform` and checks that
+ingest (extrinsic from `/tf_static`) stores exactly `picks_xyz`.
 
 --bench times Open3D on the clouds of benches/fps.rs (see its doc: redwood frame 00000 upsampled
 2x nearest-neighbour to 1280x960 with scaled intrinsics, deprojected, then every k-th point of the
 row-major list, first K, for K = 50k, 150k, 300k).
 """
 
+import argparse
 import json
 import os
+import subprocess
 import sys
+import tempfile
 import time
 
 import numpy as np
 import open3d as o3d
-from PIL import Image
 
-ROOT = os.path.normpath(os.path.join(os.path.dirname(os.path.abspath(__file__)), "..", ".."))
-DATA = os.path.join(ROOT, "data_samples", "real", "rgbd")
+import rgbd_ref as rr
+
+ROOT = rr.ROOT
+DATA = rr.DATA
 OUT = os.path.join(ROOT, "tests", "data", "fps_reference")
 N_SAMPLES = 256
 START = 0
 DEPTH_RANGE = (0.0, 10.0)
-# Inclusive crop box in the base frame (= camera frame here) that keeps the whole scene.
-CROP_MIN = (-20.0, -20.0, 0.0)
-CROP_MAX = (20.0, 20.0, 10.0)
+# camera_to_base "tx ty tz qx qy qz qw" (canopy-synth --base-transform): optical axis 28 degrees
+# below the horizontal, turned 12 degrees left, 1.3 m above the base.
+BASE_TRANSFORM = (-0.35, 0.12, 1.3, -0.666144106, 0.539432861, -0.324123963, 0.40025976)
+# Inclusive crop box in the base frame (metres).
+CROP_MIN = (0.4, -0.9, -0.3)
+CROP_MAX = (3.0, 1.3, 1.0)
+BASE_FRAME = "panda_link0"
+OPTICAL_FRAME = "camera_color_optical_frame"
 F32 = np.float32
-
-
-def read_png16(path):
-    img = Image.open(path)
-    if img.mode not in ("I;16", "I;16B", "I"):
-        raise ValueError(f"{path}: not a 16-bit PNG (mode {img.mode})")
-    return np.asarray(img).astype(np.uint16)
-
-
-def read_pgm16_be(path):
-    """Binary P5 PGM, maxval > 255 => 16-bit big-endian samples."""
-    with open(path, "rb") as f:
-        data = f.read()
-    tokens, pos = [], 0
-    while len(tokens) < 4:
-        while data[pos:pos + 1].isspace():
-            pos += 1
-        if data[pos:pos + 1] == b"#":
-            while data[pos:pos + 1] not in (b"\n", b""):
-                pos += 1
-            continue
-        start = pos
-        while not data[pos:pos + 1].isspace():
-            pos += 1
-        tokens.append(data[start:pos])
-    pos += 1  # the single whitespace byte after maxval
-    if tokens[0] != b"P5":
-        raise ValueError(f"{path}: not a binary PGM")
-    w, h, maxval = int(tokens[1]), int(tokens[2]), int(tokens[3])
-    if maxval <= 255:
-        raise ValueError(f"{path}: 8-bit PGM, expected 16-bit")
-    raw = np.frombuffer(data, dtype=">u2", count=w * h, offset=pos)
-    return raw.reshape(h, w).astype(np.uint16)
 
 
 def frames():
@@ -94,41 +85,28 @@ def frames():
         d = os.path.join(DATA, folder)
         if not os.path.isdir(d):
             continue
-        intr = json.load(open(os.path.join(d, "intrinsics.json")))
-        if os.path.isfile(os.path.join(d, "depth.png")):
-            out.append((folder, os.path.join(d, "depth.png"), intr))
-            continue
-        for fname in sorted(os.listdir(os.path.join(d, "depth"))):
-            stem = os.path.splitext(fname)[0]
-            out.append((f"{folder}_{stem}", os.path.join(d, "depth", fname), intr))
+        intr, fr = rr.folder_frames(d)
+        out.extend((name, depth, intr) for name, depth, _color in fr)
     return out
 
 
-def read_depth(path):
-    return read_pgm16_be(path) if path.endswith(".pgm") else read_png16(path)
+read_depth = rr.read_depth
+read_png16 = rr.read_png16
 
 
 def deproject(raw, fx, fy, cx, cy, depth_scale):
-    """Row-major camera points (f32) and pixel indices of valid pixels, DESIGN.md arithmetic."""
-    h, w = raw.shape
-    xs = (np.arange(w, dtype=F32) - F32(cx)) / F32(fx)
-    ys = (np.arange(h, dtype=F32) - F32(cy)) / F32(fy)
-    z = raw.astype(F32) / F32(depth_scale)
-    assert z.dtype == F32 and xs.dtype == F32
-    x = xs[None, :] * z
-    y = ys[:, None] * z
-    z64 = z.astype(np.float64)
-    valid = (raw != 0) & np.isfinite(z) & (z64 >= DEPTH_RANGE[0]) & (z64 <= DEPTH_RANGE[1])
-    pts = np.stack([x[valid], y[valid], z[valid]], axis=1)
-    assert pts.dtype == F32
-    return pts, np.flatnonzero(valid.ravel())
+    return rr.deproject(raw, fx, fy, cx, cy, depth_scale, DEPTH_RANGE)
 
 
-def crop(pts):
-    """Identity extrinsic (p_base = f32(f64 p)), inclusive box test on the f64 values."""
-    p = pts.astype(np.float64)
-    keep = np.all((p >= np.array(CROP_MIN)) & (p <= np.array(CROP_MAX)), axis=1)
-    return pts[keep]
+def tf_static_of_packed_bag(synth):
+    """/tf_static of a folder packed by canopy-synth with BASE_TRANSFORM, read with rosbags."""
+    with tempfile.TemporaryDirectory() as tmp:
+        bag = os.path.join(tmp, "tum_sample")
+        subprocess.run(
+            [synth, "--rgbd", os.path.join(DATA, "tum_sample"), "--out", bag, "--format", "sqlite3",
+             "--quiet", "--base-transform", " ".join(repr(v) for v in BASE_TRANSFORM)],
+            check=True)
+        return rr.read_tf_static(bag)
 
 
 def fps_numpy(pts, n, start):
@@ -171,19 +149,31 @@ def check_open3d_sum_order():
             raise AssertionError("Open3D's squared distance does not sum x, y, z in that order")
 
 
-def make_references():
+def make_references(synth):
+    """Every frame's reference record, by name."""
     check_open3d_sum_order()
-    os.makedirs(OUT, exist_ok=True)
+    tf = tf_static_of_packed_bag(synth)
+    rot, trans = rr.camera_to_base_from_tf(tf, BASE_FRAME, OPTICAL_FRAME)
+    # The chain is the transform that was asked for (to rounding).
+    q = rr.quat_normalized(BASE_TRANSFORM[3:])
+    want = rr.quat_to_matrix(q)
+    err = max(abs(rot[i][j] - want[i][j]) for i in range(3) for j in range(3))
+    err = max([err] + [abs(trans[i] - BASE_TRANSFORM[i]) for i in range(3)])
+    if err > 1e-12:
+        raise AssertionError(f"/tf_static chain differs from the base transform by {err}")
+    out = {}
     for name, path, intr in frames():
         raw = read_depth(path)
         assert raw.shape == (intr["height"], intr["width"]), path
         pts, _pixels = deproject(raw, intr["fx"], intr["fy"], intr["cx"], intr["cy"], intr["depth_scale"])
-        cropped = crop(pts)
+        base = rr.to_base(pts, rot, trans)
+        keep = rr.in_box(base, CROP_MIN, CROP_MAX)
+        cropped, cropped_base = pts[keep], base[keep]
         o3d_sorted, o3d_xyz = open3d_fps(cropped, N_SAMPLES, START)
         order = fps_numpy(cropped, N_SAMPLES, START)
         if sorted(order) != o3d_sorted:
             raise AssertionError(f"{name}: numpy textbook FPS and Open3D disagree")
-        rec = {
+        out[name] = {
             "frame": name,
             "depth_file": os.path.relpath(path, ROOT),
             "width": intr["width"],
@@ -195,6 +185,10 @@ def make_references():
             "depth_scale": intr["depth_scale"],
             "depth_min_m": DEPTH_RANGE[0],
             "depth_max_m": DEPTH_RANGE[1],
+            "base_transform": list(BASE_TRANSFORM),
+            "tf_static": [{"parent": p, "child": c, "translation": t, "rotation_xyzw": r}
+                          for p, c, t, r in tf],
+            "camera_to_base": {"rotation": rot, "translation": trans},
             "crop_min": list(CROP_MIN),
             "crop_max": list(CROP_MAX),
             "n_samples": N_SAMPLES,
@@ -204,12 +198,38 @@ def make_references():
             "open3d_version": o3d.__version__,
             "picks_sorted": o3d_sorted,
             "picks_in_order": order,
-            "picks_xyz": o3d_xyz,
+            "picks_xyz": cropped_base[o3d_sorted].astype(np.float64).tolist(),
+            "picks_cam_xyz": o3d_xyz,
         }
+        print(f"{name}: {len(pts)} deprojected, {len(cropped)} cropped, {N_SAMPLES} picks")
+    return out
+
+
+def write_references(refs):
+    os.makedirs(OUT, exist_ok=True)
+    for name, rec in refs.items():
         with open(os.path.join(OUT, f"{name}.json"), "w") as f:
             json.dump(rec, f, indent=None, separators=(",", ":"))
             f.write("\n")
-        print(f"{name}: {len(pts)} deprojected, {len(cropped)} cropped, {N_SAMPLES} picks")
+
+
+def check_references(refs):
+    """The committed files equal a fresh computation (all but the Open3D version)."""
+    committed = sorted(f[:-5] for f in os.listdir(OUT) if f.endswith(".json"))
+    failures = []
+    if committed != sorted(refs):
+        failures.append(f"committed frames {committed} != computed {sorted(refs)}")
+    for name in sorted(set(committed) & set(refs)):
+        old = json.load(open(os.path.join(OUT, f"{name}.json")))
+        new = json.loads(json.dumps(refs[name]))
+        for key in sorted(set(old) | set(new)):
+            if key != "open3d_version" and old.get(key) != new.get(key):
+                failures.append(f"{name}: {key} differs from the committed reference")
+    for f in failures:
+        print("FAIL", f)
+    print(f"{len(refs)} references recomputed with Open3D {o3d.__version__}: "
+          f"{'ok' if not failures else f'{len(failures)} differences'}")
+    return 1 if failures else 0
 
 
 def bench_cloud(k):
@@ -238,7 +258,17 @@ def bench():
 
 
 if __name__ == "__main__":
-    if "--bench" in sys.argv[1:]:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--synth", help="canopy-synth binary (packs the bag whose /tf_static is read)")
+    ap.add_argument("--check", action="store_true", help="compare with the committed files")
+    ap.add_argument("--bench", action="store_true")
+    args = ap.parse_args()
+    if args.bench:
         bench()
-    else:
-        make_references()
+        sys.exit(0)
+    if not args.synth:
+        ap.error("--synth PATH is required")
+    refs = make_references(args.synth)
+    if args.check:
+        sys.exit(check_references(refs))
+    write_references(refs)
