@@ -52,6 +52,11 @@ pub struct RunConfig {
     /// Root of every stage's output: `<output_dir>/clouds`, `/canonical`, `/train`, `/eval`.
     #[serde(default = "default_output_dir")]
     pub output_dir: PathBuf,
+    /// Root of the stages' caches (per-bag parts, finalize's scratch): `<cache_dir>/clouds`,
+    /// `/canonical`, relative like `output_dir`; on the outputs' filesystem. Unset: each
+    /// output's sibling `<output>.cache` (`out/clouds.cache`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub cache_dir: Option<PathBuf>,
 }
 
 impl Default for RunConfig {
@@ -59,6 +64,7 @@ impl Default for RunConfig {
         RunConfig {
             inputs: Vec::new(),
             output_dir: default_output_dir(),
+            cache_dir: None,
         }
     }
 }
@@ -544,6 +550,14 @@ impl Pipeline {
             key: key.to_string(),
             message,
         };
+        if self
+            .run
+            .cache_dir
+            .as_ref()
+            .is_some_and(|d| d.as_os_str().is_empty())
+        {
+            return Err(bad("run.cache_dir", "must not be empty".into()));
+        }
         let ing = &self.ingest;
         for (key, value) in [
             ("ingest.task", &ing.task),

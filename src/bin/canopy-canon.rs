@@ -24,6 +24,13 @@ struct Args {
     out: Option<PathBuf>,
     /// Clouds datasets made by canopy-ingest (default: <run.output_dir>/clouds).
     inputs: Vec<PathBuf>,
+    /// The output's cache of per-episode parts, on the output's filesystem (default:
+    /// <[run] cache_dir>/canonical without -o when that key is set, else <OUT>.cache beside OUT).
+    #[arg(long)]
+    cache_dir: Option<PathBuf>,
+    /// Remove cached parts that are not of these inputs under this config (after finalizing).
+    #[arg(long)]
+    prune: bool,
     /// No progress bar.
     #[arg(long, short)]
     quiet: bool,
@@ -48,6 +55,13 @@ fn real_main() -> anyhow::Result<()> {
     } else {
         args.inputs
     };
+    // [run] cache_dir goes with the pipeline's own output; `-o` elsewhere defaults beside it.
+    let cache_dir = args.cache_dir.or_else(|| {
+        args.out
+            .is_none()
+            .then(|| cli::stages::stage_cache_dir(&pipeline, "canon"))
+            .flatten()
+    });
     let out = args
         .out
         .unwrap_or_else(|| cli::stages::stage_dir(&pipeline, "canon"));
@@ -56,6 +70,8 @@ fn real_main() -> anyhow::Result<()> {
         pipeline,
         inputs,
         out,
+        cache_dir,
+        prune: args.prune,
         quiet: args.quiet,
     })
 }

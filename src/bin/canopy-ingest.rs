@@ -24,6 +24,13 @@ struct Args {
     out: Option<PathBuf>,
     /// Bag directories, .mcap / .db3 files, or folders to search (default: [run] inputs).
     inputs: Vec<PathBuf>,
+    /// The output's cache of per-bag parts, on the output's filesystem (default:
+    /// <[run] cache_dir>/clouds without -o when that key is set, else <OUT>.cache beside OUT).
+    #[arg(long)]
+    cache_dir: Option<PathBuf>,
+    /// Remove cached parts that are not of these inputs under this config (after finalizing).
+    #[arg(long)]
+    prune: bool,
     /// Bags converted in parallel (default: one per core).
     #[arg(long, short)]
     jobs: Option<usize>,
@@ -55,6 +62,13 @@ fn real_main() -> anyhow::Result<bool> {
     } else {
         args.inputs
     };
+    // [run] cache_dir goes with the pipeline's own output; `-o` elsewhere defaults beside it.
+    let cache_dir = args.cache_dir.or_else(|| {
+        args.out
+            .is_none()
+            .then(|| cli::stages::stage_cache_dir(&pipeline, "ingest"))
+            .flatten()
+    });
     let out = args
         .out
         .unwrap_or_else(|| cli::stages::stage_dir(&pipeline, "ingest"));
@@ -67,6 +81,8 @@ fn real_main() -> anyhow::Result<bool> {
         pipeline,
         inputs,
         out,
+        cache_dir,
+        prune: args.prune,
         jobs: args.jobs.unwrap_or_else(cli::stages::default_jobs),
         shard,
         quiet: args.quiet,

@@ -30,8 +30,8 @@ use crate::dataset::atomic::write_atomic;
 use crate::dataset::frames::{column, flat_values, nested};
 use crate::dataset::schema::{COL_ACTION, COL_POINTS, COL_STATE, STATE_DIM};
 use crate::dataset::{
-    ActionKind, Dataset, DatasetError, FinalizeOptions, FinalizeSummary, PartKey, PartSelection,
-    Provenance, SourceInfo, finalize, part_exists, write_part,
+    ActionKind, Cache, Dataset, DatasetError, FinalizeOptions, FinalizeSummary, PartKey,
+    PartSelection, Provenance, PruneSummary, SourceInfo, finalize, part_exists, write_part,
 };
 
 /// The stage name written into every file's metadata.
@@ -51,6 +51,10 @@ pub struct CanonOptions<'a> {
     pub batch_frames: usize,
     /// Worker threads per episode.
     pub threads: usize,
+    /// The output's cache directory (parts, finalize's scratch); `None`: `OUT.cache` beside it.
+    pub cache_dir: Option<PathBuf>,
+    /// After finalizing, drop the cached parts no episode of this run refers to.
+    pub prune: bool,
 }
 
 impl Default for CanonOptions<'_> {
@@ -60,6 +64,8 @@ impl Default for CanonOptions<'_> {
             weights_sha256: None,
             batch_frames: 256,
             threads: std::thread::available_parallelism().map_or(1, |n| n.get()),
+            cache_dir: None,
+            prune: false,
         }
     }
 }
@@ -97,6 +103,10 @@ pub struct CanonSummary {
     /// Frames flagged [`flags::DEGENERATE`] (all episodes, skipped ones included).
     pub degenerate_frames: u64,
     pub finalize: FinalizeSummary,
+    /// The cache directory used.
+    pub cache_dir: PathBuf,
+    /// What `prune` removed (`None` without it).
+    pub pruned: Option<PruneSummary>,
 }
 
 /// One input dataset, checked.
@@ -324,6 +334,7 @@ pub fn canonicalize_datasets(
         batch_frames: opts.batch_frames.max(1),
         threads: opts.threads.max(1),
     };
+    let cache = Cache::open(out, opts.cache_dir.as_deref())?;
     let mut keys = Vec::with_capacity(total_episodes);
     let (mut computed, mut skipped, mut degenerate) = (0usize, 0usize, 0u64);
     for d in &datasets {
@@ -332,8 +343,8 @@ pub fn canonicalize_datasets(
             // A part on disk is reused only if it reads back with the canon columns; a part
             // that does not (truncated by hand, or from an older canon format under the same
             // hash) is recomputed and atomically replaced rather than trusted.
-            let reused = if part_exists(out, &key)? {
-                count_degenerate(&key.path(out)).ok()
+            let reused = if part_exists(&cache, &key)? {
+                count_degenerate(&key.path(&cache)).ok()
             } else {
                 None
             };
@@ -343,7 +354,7 @@ pub fn canonicalize_datasets(
                     let batch = d.ds.read_episode(i)?;
                     let task = ep.tasks.first().map(String::as_str).unwrap_or_default();
                     let (canon, deg) = canon_batch(estimator, d, &ep.source, &batch, &ep_opts, q)?;
-                    write_part(out, &prov, task, &ep.source, &canon)?;
+                    write_part(&cache, &prov, task, &ep.source, &canon)?;
                     (deg, false)
                 }
             };
@@ -380,8 +391,8 @@ pub fn canonicalize_datasets(
         }
     }
     fo.names.extend(canon_feature_names(first.action.names()));
-    fo.parts = PartSelection::Only(keys);
-    let fin = finalize(out, &fo)?;
+    fo.parts = PartSelection::Only(keys.clone());
+    let fin = finalize(out, &cache, &fo)?;
 
     let meta = CanonMeta {
         stage: STAGE.to_string(),
@@ -406,6 +417,11 @@ pub fn canonicalize_datasets(
     let text =
         serde_json::to_string_pretty(&meta).map_err(|e| DatasetError::json(&meta_path, e))?;
     write_atomic(&meta_path, text.as_bytes())?;
+    let pruned = if opts.prune {
+        Some(cache.prune(&keys)?)
+    } else {
+        None
+    };
 
     Ok(CanonSummary {
         estimator: estimator.name().to_string(),
@@ -417,6 +433,8 @@ pub fn canonicalize_datasets(
         frames: fin.frames,
         degenerate_frames: degenerate,
         finalize: fin,
+        cache_dir: cache.root().to_path_buf(),
+        pruned,
     })
 }
 

@@ -17,6 +17,10 @@ pub struct CanonArgs {
     pub pipeline_text: String,
     pub inputs: Vec<PathBuf>,
     pub out: PathBuf,
+    /// The output's cache directory (`None`: `<out>.cache`).
+    pub cache_dir: Option<PathBuf>,
+    /// Drop cached parts of episodes or configs this run does not use.
+    pub prune: bool,
     pub quiet: bool,
 }
 
@@ -35,7 +39,11 @@ pub fn run(args: &CanonArgs) -> anyhow::Result<()> {
     );
     let inputs: Vec<&std::path::Path> = args.inputs.iter().map(|p| p.as_path()).collect();
     // `vn` needs its weights: a checkpoint, or the seeded random init (the paper's "frozen").
-    let mut options = CanonOptions::default();
+    let mut options = CanonOptions {
+        cache_dir: args.cache_dir.clone(),
+        prune: args.prune,
+        ..CanonOptions::default()
+    };
     let canon = &args.pipeline.canon;
     let vn: Option<Box<dyn FrameEstimator>>;
     if canon.estimator == Estimator::Vn {
@@ -81,5 +89,11 @@ pub fn run(args: &CanonArgs) -> anyhow::Result<()> {
         summary.degenerate_frames,
         args.out.display()
     );
+    if let Some(p) = &summary.pruned {
+        println!(
+            "canon: {}",
+            super::ingest::pruned_line(p, &summary.cache_dir)
+        );
+    }
     Ok(())
 }

@@ -18,6 +18,10 @@ pub struct IngestArgs {
     pub pipeline: Pipeline,
     pub inputs: Vec<PathBuf>,
     pub out: PathBuf,
+    /// The output's cache directory (`None`: `<out>.cache`).
+    pub cache_dir: Option<PathBuf>,
+    /// Drop cached parts of bags or configs this run does not use.
+    pub prune: bool,
     pub jobs: usize,
     pub shard: Option<(usize, usize)>,
     pub quiet: bool,
@@ -63,6 +67,18 @@ impl IngestProgress for Bars {
     }
 }
 
+/// The summary line of a prune.
+pub fn pruned_line(p: &canopy::dataset::PruneSummary, cache: &Path) -> String {
+    format!(
+        "pruned {} cached parts ({:.1} MB) and {} temporary files from {}, kept {}",
+        p.removed,
+        p.removed_bytes as f64 / 1e6,
+        p.removed_temp,
+        cache.display(),
+        p.kept
+    )
+}
+
 pub fn parse_shard(s: &str) -> anyhow::Result<(usize, usize)> {
     let (i, n) = s
         .split_once('/')
@@ -94,6 +110,8 @@ pub fn run(args: &IngestArgs) -> anyhow::Result<bool> {
     let options = IngestOptions {
         jobs: args.jobs,
         shard: args.shard,
+        cache_dir: args.cache_dir.clone(),
+        prune: args.prune,
     };
     let summary = run_ingest(&bags, &args.pipeline, &args.out, &options, &bars)?;
     bars.overall.finish_and_clear();
@@ -139,6 +157,9 @@ fn print_summary(s: &IngestSummary, out: &Path) {
             s.drops.total(),
             parts.join(", ")
         );
+    }
+    if let Some(p) = &s.pruned {
+        println!("ingest: {}", pruned_line(p, &s.cache_dir));
     }
     if superseded > 0 {
         println!(

@@ -29,6 +29,14 @@ pub fn stage_dir(pipeline: &Pipeline, stage: &str) -> std::path::PathBuf {
     pipeline.run.output_dir.join(sub)
 }
 
+/// A stage's cache directory from `[run] cache_dir` (`<cache_dir>/clouds`, ...); `None` when the
+/// key is unset (the library's default: the output's sibling `<output>.cache`).
+pub fn stage_cache_dir(pipeline: &Pipeline, stage: &str) -> Option<std::path::PathBuf> {
+    let root = pipeline.run.cache_dir.as_ref()?;
+    let out = stage_dir(pipeline, stage);
+    Some(root.join(out.file_name()?))
+}
+
 /// Default parallelism: one bag per core.
 pub fn default_jobs() -> usize {
     std::thread::available_parallelism().map_or(1, |n| n.get())
@@ -42,6 +50,8 @@ pub fn run_stage(stage: &str, pipeline: &Pipeline, quiet: bool) -> anyhow::Resul
                 pipeline: pipeline.clone(),
                 inputs: pipeline.run.inputs.clone(),
                 out: stage_dir(pipeline, "ingest"),
+                cache_dir: stage_cache_dir(pipeline, "ingest"),
+                prune: false,
                 jobs: default_jobs(),
                 shard: None,
                 quiet,
@@ -55,6 +65,8 @@ pub fn run_stage(stage: &str, pipeline: &Pipeline, quiet: bool) -> anyhow::Resul
                 pipeline_text: pipeline.resolved_toml(),
                 inputs: vec![stage_dir(pipeline, "ingest")],
                 out: stage_dir(pipeline, "canon"),
+                cache_dir: stage_cache_dir(pipeline, "canon"),
+                prune: false,
                 quiet,
             })?;
             Ok(Outcome::Done)

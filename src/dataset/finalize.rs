@@ -5,9 +5,12 @@
 //! episodes). Whole episodes go into data files, a new file when the next episode would take
 //! the current one past `data_files_size_in_mb` (sizes estimated from the part files, which
 //! hold the same columns with the same compression), a new chunk every `chunks_size` files.
+//! The episodes table is split the same way, as LeRobot splits it: a new
+//! `meta/episodes/chunk-CCC/file-FFF.parquet` when the next row would take the file past the
+//! limit (rows estimated by their uncompressed bytes, [`super::tables::episode_row_bytes`]).
 //!
-//! The new dataset is built in `OUT/.finalize.tmp/` and swapped in: the old `meta/` is moved
-//! away first and the new `meta/` moved in last, so at every instant `OUT` holds either a
+//! The new dataset is built in the cache's `finalize.tmp/` and swapped in: the old `meta/` is
+//! moved away first and the new `meta/` moved in last, so at every instant `OUT` holds either a
 //! complete dataset or no `meta/info.json` at all (never a mix); re-running finalize after a
 //! crash rebuilds it from the parts. One finalize at a time per output directory.
 
@@ -21,12 +24,12 @@ use arrow::datatypes::{Schema, SchemaRef};
 use super::atomic::{
     create_dir_all, remove_dir_all_if_exists, rename_if_exists, sync_dir, write_atomic,
 };
+use super::cache::Cache;
 use super::error::{DatasetError, Result};
 use super::layout::{
     CANOPY_META_PATH, CODEBASE_VERSION, DATA_DIR, DATA_PATH_TEMPLATE, DEFAULT_CHUNKS_SIZE,
-    DEFAULT_DATA_FILES_SIZE_IN_MB, DEFAULT_VIDEO_FILES_SIZE_IN_MB, EPISODES_PATH, FileId,
-    INFO_PATH, META_DIR, STAGING_DIR, STATS_PATH, TASKS_PATH, TRASH_DIR, hash_prefix,
-    is_part_of_config, parts_dir,
+    DEFAULT_DATA_FILES_SIZE_IN_MB, DEFAULT_VIDEO_FILES_SIZE_IN_MB, FileId, INFO_PATH, META_DIR,
+    STATS_PATH, TASKS_PATH, hash_prefix, is_part_of_config,
 };
 use super::meta::{CanopyMeta, Info, features_of};
 use super::part::{PartInfo, PartKey, read_part_batch, read_part_info};
@@ -34,12 +37,12 @@ use super::pq::ParquetFile;
 use super::provenance::{CANOPY_VERSION, Provenance, SourceInfo};
 use super::schema::{COL_EPISODE_INDEX, COL_INDEX, COL_TASK_INDEX, check_numbered_columns};
 use super::stats::DatasetStats;
-use super::tables::{EpisodeMeta, write_episodes, write_tasks};
+use super::tables::{EpisodeMeta, episode_row_bytes, write_episodes, write_tasks};
 
 /// Which parts go into the dataset.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub enum PartSelection {
-    /// Every part of the config found in `OUT/.parts`.
+    /// Every part of the config found in the cache.
     AllOfConfig,
     /// Exactly these (the inputs of this run; a missing one is an error). Use this when inputs
     /// may have changed: the part of an input's older content stays on disk as a cache entry.
@@ -56,6 +59,11 @@ pub struct FinalizeOptions {
     pub chunks_size: u64,
     pub data_files_size_in_mb: u64,
     pub video_files_size_in_mb: u64,
+    /// canopy's finer file-size limit in bytes for data and episodes files, in place of
+    /// `data_files_size_in_mb` MiB (`info.json` still records `data_files_size_in_mb`, the
+    /// limit a LeRobot writer appending to the dataset uses). For small test datasets that
+    /// span several files of each kind; `None` in normal use.
+    pub file_size_limit_bytes: Option<u64>,
     /// Per-column `names` for `info.json` (others are null).
     pub names: BTreeMap<String, Vec<String>>,
     pub parts: PartSelection,
@@ -71,6 +79,7 @@ impl FinalizeOptions {
             chunks_size: DEFAULT_CHUNKS_SIZE,
             data_files_size_in_mb: DEFAULT_DATA_FILES_SIZE_IN_MB,
             video_files_size_in_mb: DEFAULT_VIDEO_FILES_SIZE_IN_MB,
+            file_size_limit_bytes: None,
             names: BTreeMap::new(),
             parts: PartSelection::AllOfConfig,
         }
@@ -90,7 +99,27 @@ impl FinalizeOptions {
                 });
             }
         }
+        if self.file_size_limit_bytes == Some(0) {
+            return Err(DatasetError::Option {
+                key: "file_size_limit_bytes",
+                reason: "must be at least 1".into(),
+            });
+        }
         Ok(())
+    }
+
+    /// The size past which a data or episodes file is not grown, in bytes.
+    fn limit_bytes(&self) -> Result<u64> {
+        match self.file_size_limit_bytes {
+            Some(b) => Ok(b),
+            None => self
+                .data_files_size_in_mb
+                .checked_mul(1024 * 1024)
+                .ok_or_else(|| DatasetError::Option {
+                    key: "data_files_size_in_mb",
+                    reason: "too large".into(),
+                }),
+        }
     }
 }
 
@@ -102,6 +131,8 @@ pub struct FinalizeSummary {
     pub tasks: u64,
     /// Data files, relative to the dataset root, in order.
     pub data_files: Vec<PathBuf>,
+    /// Episodes files, relative to the dataset root, in order.
+    pub episodes_files: Vec<PathBuf>,
 }
 
 /// Assigns whole episodes (estimated sizes in bytes) to data files: a new file when adding an
@@ -121,10 +152,10 @@ pub fn plan_files(sizes: &[u64], limit_bytes: u64, chunks_size: u64) -> Result<V
     Ok(out)
 }
 
-/// Builds the dataset in `out` from its parts.
-pub fn finalize(out: &Path, opts: &FinalizeOptions) -> Result<FinalizeSummary> {
+/// Builds the dataset in `out` from its parts in `cache`.
+pub fn finalize(out: &Path, cache: &Cache, opts: &FinalizeOptions) -> Result<FinalizeSummary> {
     opts.check()?;
-    let parts = select_parts(out, opts)?;
+    let parts = select_parts(cache, opts)?;
     let schema = common_schema(&parts)?;
 
     // Task table in first-seen order of the sorted episodes.
@@ -141,17 +172,11 @@ pub fn finalize(out: &Path, opts: &FinalizeOptions) -> Result<FinalizeSummary> {
         task_of.push(t);
     }
 
-    let limit = opts
-        .data_files_size_in_mb
-        .checked_mul(1024 * 1024)
-        .ok_or_else(|| DatasetError::Option {
-            key: "data_files_size_in_mb",
-            reason: "too large".into(),
-        })?;
+    let limit = opts.limit_bytes()?;
     let sizes: Vec<u64> = parts.iter().map(|p| p.file_size).collect();
     let plan = plan_files(&sizes, limit, opts.chunks_size)?;
 
-    let staging = out.join(STAGING_DIR);
+    let staging = cache.staging_dir();
     remove_dir_all_if_exists(&staging)?;
     create_dir_all(&staging)?;
 
@@ -235,19 +260,53 @@ pub fn finalize(out: &Path, opts: &FinalizeOptions) -> Result<FinalizeSummary> {
         inputs: parts.iter().map(|p| p.source.clone()).collect(),
     };
     write_tasks(&staging.join(TASKS_PATH), &tasks)?;
-    write_episodes(&staging.join(EPISODES_PATH), &episodes, &ep_stats)?;
+    let episodes_files = write_episodes_files(&staging, &episodes, &ep_stats, limit, opts)?;
     write_json(&staging.join(STATS_PATH), &total)?;
     write_json(&staging.join(CANOPY_META_PATH), &canopy)?;
     // info.json last: inside staging too, a complete meta/ is one with info.json.
     write_atomic(&staging.join(INFO_PATH), info.to_json_text()?.as_bytes())?;
 
-    swap_in(out, &staging)?;
+    swap_in(out, &staging, &cache.trash_dir())?;
     Ok(FinalizeSummary {
         episodes: n_episodes,
         frames: next_index,
         tasks: tasks.len() as u64,
         data_files,
+        episodes_files,
     })
+}
+
+/// Writes the episodes table into `staging`, split by size as the data files are.
+fn write_episodes_files(
+    staging: &Path,
+    episodes: &[EpisodeMeta],
+    stats: &[DatasetStats],
+    limit: u64,
+    opts: &FinalizeOptions,
+) -> Result<Vec<PathBuf>> {
+    let sizes: Vec<u64> = episodes
+        .iter()
+        .zip(stats)
+        .map(|(e, s)| episode_row_bytes(e, s))
+        .collect();
+    let plan = plan_files(&sizes, limit, opts.chunks_size)?;
+    let mut files = Vec::new();
+    let mut start = 0;
+    while start < episodes.len() {
+        let id = plan.get(start).copied().unwrap_or_default();
+        let run = plan.get(start..).unwrap_or_default();
+        let end = start + run.iter().take_while(|p| **p == id).count().max(1);
+        let rel = id.episodes_path();
+        write_episodes(
+            &staging.join(&rel),
+            id,
+            episodes.get(start..end).unwrap_or_default(),
+            stats.get(start..end).unwrap_or_default(),
+        )?;
+        files.push(rel);
+        start = end;
+    }
+    Ok(files)
 }
 
 fn write_json<T: serde::Serialize>(path: &Path, v: &T) -> Result<()> {
@@ -257,10 +316,10 @@ fn write_json<T: serde::Serialize>(path: &Path, v: &T) -> Result<()> {
 }
 
 /// The parts of this config, sorted by input path; two parts of one path are an error.
-fn select_parts(out: &Path, opts: &FinalizeOptions) -> Result<Vec<PartInfo>> {
+fn select_parts(cache: &Cache, opts: &FinalizeOptions) -> Result<Vec<PartInfo>> {
     let config_hash = opts.provenance.config_hash();
     let config16 = hash_prefix("config_hash", &config_hash)?;
-    let dir = parts_dir(out);
+    let dir = cache.parts_dir();
     let mut paths: Vec<PathBuf> = Vec::new();
     match &opts.parts {
         PartSelection::AllOfConfig => {
@@ -291,7 +350,7 @@ fn select_parts(out: &Path, opts: &FinalizeOptions) -> Result<Vec<PartInfo>> {
                         reason: format!("part {} is of another config", k.file_name()),
                     });
                 }
-                let p = k.path(out);
+                let p = k.path(cache);
                 if !p.try_exists().map_err(|e| DatasetError::io(&p, e))? {
                     return Err(DatasetError::MissingPart { path: p });
                 }
@@ -383,11 +442,11 @@ fn renumber(
         .map_err(|e| DatasetError::arrow(part.path.display().to_string(), e))
 }
 
-/// Replaces `out/data` and `out/meta` by the staged ones (see the module comment).
-fn swap_in(out: &Path, staging: &Path) -> Result<()> {
-    let trash = out.join(TRASH_DIR);
-    remove_dir_all_if_exists(&trash)?;
-    create_dir_all(&trash)?;
+/// Replaces `out/data` and `out/meta` by the staged ones (see the module comment); the old
+/// ones go to `trash` (in the cache, on the same filesystem) and are deleted.
+fn swap_in(out: &Path, staging: &Path, trash: &Path) -> Result<()> {
+    remove_dir_all_if_exists(trash)?;
+    create_dir_all(trash)?;
     rename_if_exists(&out.join(META_DIR), &trash.join(META_DIR))?;
     rename_if_exists(&out.join(DATA_DIR), &trash.join(DATA_DIR))?;
     sync_dir(out)?;
@@ -397,7 +456,7 @@ fn swap_in(out: &Path, staging: &Path) -> Result<()> {
     let meta = staging.join(META_DIR);
     std::fs::rename(&meta, out.join(META_DIR)).map_err(|e| DatasetError::io(&meta, e))?;
     sync_dir(out)?;
-    remove_dir_all_if_exists(&trash)?;
+    remove_dir_all_if_exists(trash)?;
     remove_dir_all_if_exists(staging)?;
     Ok(())
 }

@@ -1,11 +1,15 @@
-//! Where every file of a dataset lives (LeRobot v3.0 layout) and how data files are numbered.
+//! Where every file of a dataset lives (LeRobot v3.0 layout), how data and episodes files are
+//! numbered, and where the dataset's cache lives ([`super::cache`]: outside the dataset, so the
+//! dataset holds each row once).
 //!
 //! ```text
 //! OUT/
-//!   .parts/<input-sha256[..16]>-<config-hash[..16]>.parquet   one per input (unit of work)
 //!   data/chunk-000/file-000.parquet ...                       whole episodes per file
 //!   meta/info.json  meta/stats.json  meta/tasks.parquet  meta/canopy.json
-//!   meta/episodes/chunk-000/file-000.parquet
+//!   meta/episodes/chunk-000/file-000.parquet ...              episode rows, split as data is
+//! OUT.cache/                                                  (or --cache-dir / [run] cache_dir)
+//!   parts/<input-sha256[..16]>-<config-hash[..16]>.parquet    one per input (unit of work)
+//!   finalize.tmp/  previous.tmp/                              finalize's scratch space
 //! ```
 
 use std::path::{Path, PathBuf};
@@ -23,20 +27,28 @@ pub const DEFAULT_VIDEO_FILES_SIZE_IN_MB: u64 = 200;
 /// `data_path` template of `info.json` (Python format syntax, as LeRobot writes it).
 pub const DATA_PATH_TEMPLATE: &str = "data/chunk-{chunk_index:03d}/file-{file_index:03d}.parquet";
 
-pub const PARTS_DIR: &str = ".parts";
+/// The parts directory inside a cache directory.
+pub const PARTS_DIR: &str = "parts";
+/// Where earlier canopy versions kept the parts: inside the dataset (moved to the cache on the
+/// next run, [`super::cache::Cache::open`]).
+pub const LEGACY_PARTS_DIR: &str = ".parts";
+/// Appended to the dataset directory's name for its default cache directory (a sibling).
+pub const CACHE_SUFFIX: &str = ".cache";
 pub const DATA_DIR: &str = "data";
 pub const META_DIR: &str = "meta";
 pub const INFO_PATH: &str = "meta/info.json";
 pub const STATS_PATH: &str = "meta/stats.json";
 pub const TASKS_PATH: &str = "meta/tasks.parquet";
 pub const CANOPY_META_PATH: &str = "meta/canopy.json";
-/// canopy writes all episode rows into the first episodes file (LeRobot splits it by size;
-/// one row per episode stays far below 100 MB for any realistic dataset).
-pub const EPISODES_PATH: &str = "meta/episodes/chunk-000/file-000.parquet";
-/// The staging directory finalize builds a new dataset in (its name ends in `.tmp`).
-pub const STAGING_DIR: &str = ".finalize.tmp";
-/// Where finalize moves the previous `data/` and `meta/` before deleting them.
-pub const TRASH_DIR: &str = ".previous.tmp";
+/// The episodes table's directory: `chunk-CCC/file-FFF.parquet` under it, numbered as data
+/// files are ([`FileId::episodes_path`]).
+pub const EPISODES_DIR: &str = "meta/episodes";
+/// The staging directory (in the cache) finalize builds a new dataset in.
+pub const STAGING_DIR: &str = "finalize.tmp";
+/// Where finalize moves the previous `data/` and `meta/` (in the cache) before deleting them.
+pub const TRASH_DIR: &str = "previous.tmp";
+/// The staging and trash directories of the old layout, inside the dataset.
+pub const LEGACY_TEMP_DIRS: [&str; 2] = [".finalize.tmp", ".previous.tmp"];
 
 /// Length of the hash prefixes in a part's file name.
 pub const PART_HASH_PREFIX: usize = 16;
@@ -79,9 +91,30 @@ impl FileId {
 
     /// `data/chunk-CCC/file-FFF.parquet`, relative to the dataset root.
     pub fn data_path(self) -> PathBuf {
-        Path::new(DATA_DIR)
-            .join(format!("chunk-{:03}", self.chunk))
+        self.under(Path::new(DATA_DIR))
+    }
+
+    /// `meta/episodes/chunk-CCC/file-FFF.parquet`, relative to the dataset root.
+    pub fn episodes_path(self) -> PathBuf {
+        self.under(Path::new(EPISODES_DIR))
+    }
+
+    fn under(self, dir: &Path) -> PathBuf {
+        dir.join(format!("chunk-{:03}", self.chunk))
             .join(format!("file-{:03}.parquet", self.file))
+    }
+
+    /// The numbers of a `chunk-CCC` directory and a `file-FFF.parquet` file name (any number of
+    /// digits); `None` for other names (temporary files, anything else).
+    pub fn parse(chunk_dir: &str, file_name: &str) -> Option<FileId> {
+        let digits = |s: &str| {
+            (!s.is_empty() && s.bytes().all(|b| b.is_ascii_digit()))
+                .then(|| s.parse::<u64>().ok())
+                .flatten()
+        };
+        let chunk = digits(chunk_dir.strip_prefix("chunk-")?)?;
+        let file = digits(file_name.strip_prefix("file-")?.strip_suffix(".parquet")?)?;
+        Some(FileId { chunk, file })
     }
 }
 
@@ -114,6 +147,15 @@ pub fn hash_prefix<'a>(key: &'static str, hash: &'a str) -> Result<&'a str> {
     Ok(prefix)
 }
 
+/// Whether a file name is a finished part of any config: `<16 hex>-<16 hex>.parquet`.
+pub fn is_part_file_name(file_name: &str) -> bool {
+    let hex16 = |s: &str| s.len() == PART_HASH_PREFIX && s.bytes().all(|b| b.is_ascii_hexdigit());
+    file_name
+        .strip_suffix(".parquet")
+        .and_then(|stem| stem.split_once('-'))
+        .is_some_and(|(input, config)| hex16(input) && hex16(config))
+}
+
 /// Whether a file name is a finished part of the config whose hash prefix is `config16`.
 pub fn is_part_of_config(file_name: &str, config16: &str) -> bool {
     let Some(stem) = file_name.strip_suffix(".parquet") else {
@@ -125,11 +167,6 @@ pub fn is_part_of_config(file_name: &str, config16: &str) -> bool {
     input.len() == PART_HASH_PREFIX
         && input.bytes().all(|b| b.is_ascii_hexdigit())
         && config == config16
-}
-
-/// The parts directory of a dataset output directory.
-pub fn parts_dir(out: &Path) -> PathBuf {
-    out.join(PARTS_DIR)
 }
 
 #[cfg(test)]
@@ -170,6 +207,22 @@ mod tests {
             big.data_path(),
             PathBuf::from("data/chunk-1234/file-005.parquet")
         );
+        assert_eq!(
+            id.episodes_path(),
+            PathBuf::from("meta/episodes/chunk-002/file-017.parquet")
+        );
+        assert_eq!(FileId::parse("chunk-002", "file-017.parquet"), Some(id));
+        assert_eq!(FileId::parse("chunk-1234", "file-005.parquet"), Some(big));
+        for (c, f) in [
+            ("chunk-002", ".file-017.parquet.12-0.tmp"),
+            ("chunk-002", "file-017.parquet.tmp"),
+            ("chunk-", "file-000.parquet"),
+            ("chunk-0a", "file-000.parquet"),
+            ("chunk-000", "file-+1.parquet"),
+            ("x-000", "file-000.parquet"),
+        ] {
+            assert_eq!(FileId::parse(c, f), None, "{c}/{f}");
+        }
     }
 
     #[test]
@@ -184,6 +237,9 @@ mod tests {
             &format!("{name}.tmp"),
             "fedcba9876543210"
         ));
+        assert!(is_part_file_name(&name));
+        assert!(!is_part_file_name(&format!(".{name}.4242-0.tmp")));
+        assert!(!is_part_file_name("0123456789abcdef-fedcba98.parquet"));
         assert!(part_file_name("abc", b).is_err());
         assert!(part_file_name(&a.to_uppercase(), b).is_err());
     }

@@ -2,12 +2,14 @@
 //!
 //! A stage turns each input into one episode RecordBatch in its schema (ingest: [`frames`]
 //! from [`FrameRecord`]s; canon: the ingest columns plus its own) and writes it as a *part*
-//! ([`part`]), named by the input's and the config's hashes so a re-run skips it. [`finalize`]
-//! numbers the parts' episodes by input path and writes `data/`, `meta/info.json`,
-//! `meta/stats.json`, `meta/tasks.parquet` and the episodes table. [`reader`] opens the result.
+//! ([`part`]) in the dataset's [`cache`] (outside the dataset), named by the input's and the
+//! config's hashes so a re-run skips it. [`finalize`] numbers the parts' episodes by input path
+//! and writes `data/`, `meta/info.json`, `meta/stats.json`, `meta/tasks.parquet` and the
+//! episodes table. [`reader`] opens the result.
 //! Every file is written under a temporary name and renamed when complete ([`atomic`]).
 
 pub mod atomic;
+pub mod cache;
 pub mod error;
 pub mod finalize;
 pub mod frames;
@@ -22,6 +24,7 @@ pub mod schema;
 pub mod stats;
 pub mod tables;
 
+pub use cache::{Cache, PruneSummary};
 pub use error::{DatasetError, Result};
 pub use finalize::{FinalizeOptions, FinalizeSummary, PartSelection, finalize, plan_files};
 pub use frames::{EpisodeRecord, FrameRecord, decode_ingest_batch, ingest_batch};

@@ -1,17 +1,19 @@
 //! Parts: one input (bag) = one unit of work = one Parquet file
-//! `OUT/.parts/<input-sha256[..16]>-<config-hash[..16]>.parquet`, holding that input's
-//! episode in the stage's full schema (numbering columns still episode-local) and, in its
-//! key-value metadata, the task, the input and the provenance. A re-run finds the part and
-//! skips the input; a crash loses only the part being written (it is atomic).
+//! `CACHE/parts/<input-sha256[..16]>-<config-hash[..16]>.parquet` (the dataset's cache,
+//! [`super::cache`]), holding that input's episode in the stage's full schema (numbering
+//! columns still episode-local) and, in its key-value metadata, the task, the input and the
+//! provenance. A re-run finds the part and skips the input; a crash loses only the part being
+//! written (it is atomic).
 
 use std::path::{Path, PathBuf};
 
 use arrow::array::RecordBatch;
 use arrow::datatypes::SchemaRef;
 
+use super::cache::Cache;
 use super::error::{DatasetError, Result};
 use super::frames::{EpisodeRecord, ingest_batch};
-use super::layout::{part_file_name, parts_dir};
+use super::layout::part_file_name;
 use super::pq;
 use super::provenance::{
     KEY_CONFIG_HASH, KEY_INPUTS, KEY_STAGE, KEY_TASK, Provenance, SourceInfo, find_key,
@@ -54,28 +56,28 @@ impl PartKey {
         part_file_name(&self.input_sha256, &self.config_hash).unwrap_or_default()
     }
 
-    /// The part's path under the output directory `out`.
-    pub fn path(&self, out: &Path) -> PathBuf {
-        parts_dir(out).join(self.file_name())
+    /// The part's path in `cache`.
+    pub fn path(&self, cache: &Cache) -> PathBuf {
+        cache.parts_dir().join(self.file_name())
     }
 }
 
 /// Whether the part is already on disk (complete: parts only appear by atomic rename).
-pub fn part_exists(out: &Path, key: &PartKey) -> Result<bool> {
-    let p = key.path(out);
+pub fn part_exists(cache: &Cache, key: &PartKey) -> Result<bool> {
+    let p = key.path(cache);
     p.try_exists().map_err(|e| DatasetError::io(&p, e))
 }
 
 /// Writes one input's episode (any stage's schema with the numbered columns) as its part.
 pub fn write_part(
-    out: &Path,
+    cache: &Cache,
     prov: &Provenance,
     task: &str,
     source: &SourceInfo,
     batch: &RecordBatch,
 ) -> Result<PathBuf> {
     let key = PartKey::of(source, prov)?;
-    let path = key.path(out);
+    let path = key.path(cache);
     let context = path.display().to_string();
     check_numbered_columns(&context, &batch.schema())?;
     if batch.num_rows() == 0 {
@@ -94,14 +96,14 @@ pub fn write_part(
 
 /// Writes an ingest episode as its part.
 pub fn write_ingest_part(
-    out: &Path,
+    cache: &Cache,
     prov: &Provenance,
     shape: &IngestShape,
     rate_hz: f64,
     episode: &EpisodeRecord,
 ) -> Result<PathBuf> {
     let batch = ingest_batch(shape, rate_hz, &episode.frames)?;
-    write_part(out, prov, &episode.task, &episode.source, &batch)
+    write_part(cache, prov, &episode.task, &episode.source, &batch)
 }
 
 /// What finalize needs to know about a part without reading its rows.

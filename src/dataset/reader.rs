@@ -1,5 +1,7 @@
 //! Reading a dataset back: `info.json`, the task and episode tables, and episodes as
-//! RecordBatches (one episode in memory at a time, read by its row groups).
+//! RecordBatches (one episode in memory at a time, read by its row groups). The episodes table
+//! is every `meta/episodes/chunk-*/file-*.parquet` in (chunk, file) order, as LeRobot splits it
+//! by size; each episode's data file is the one its row names.
 
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
@@ -9,7 +11,7 @@ use arrow::datatypes::{Int64Type, Schema, SchemaRef};
 
 use super::error::{DatasetError, Result};
 use super::frames::{EpisodeRecord, column, decode_ingest_batch};
-use super::layout::{CANOPY_META_PATH, EPISODES_PATH, FileId, INFO_PATH, STATS_PATH, TASKS_PATH};
+use super::layout::{CANOPY_META_PATH, EPISODES_DIR, FileId, INFO_PATH, STATS_PATH, TASKS_PATH};
 use super::meta::{CanopyMeta, Info};
 use super::pq;
 use super::schema::COL_EPISODE_INDEX;
@@ -22,6 +24,8 @@ pub struct Dataset {
     info: Info,
     tasks: Vec<String>,
     episodes: Vec<EpisodeMeta>,
+    /// The episodes table's files, in order.
+    episodes_files: Vec<PathBuf>,
     canopy: Option<CanopyMeta>,
 }
 
@@ -39,7 +43,12 @@ impl Dataset {
         }
         let info = Info::load(&info_path)?;
         let tasks = read_tasks(&root.join(TASKS_PATH))?;
-        let episodes = read_episodes(&root.join(EPISODES_PATH))?;
+        let mut episodes = Vec::new();
+        let mut episodes_files = Vec::new();
+        for (id, path) in episodes_files_of(root)? {
+            episodes.extend(read_episodes(&path, id)?);
+            episodes_files.push(path);
+        }
         let canopy_path = root.join(CANOPY_META_PATH);
         let canopy = if canopy_path.is_file() {
             Some(CanopyMeta::load(&canopy_path)?)
@@ -51,6 +60,7 @@ impl Dataset {
             info,
             tasks,
             episodes,
+            episodes_files,
             canopy,
         };
         ds.check()?;
@@ -109,6 +119,11 @@ impl Dataset {
 
     pub fn episodes(&self) -> &[EpisodeMeta] {
         &self.episodes
+    }
+
+    /// The episodes table's files (`meta/episodes/chunk-CCC/file-FFF.parquet`), in order.
+    pub fn episodes_files(&self) -> &[PathBuf] {
+        &self.episodes_files
     }
 
     /// `meta/canopy.json` when present (datasets canopy wrote).
@@ -238,6 +253,66 @@ impl Dataset {
             frames: decode_ingest_batch(&batch, self.info.fps)?,
         })
     }
+}
+
+/// Every `meta/episodes/chunk-CCC/file-FFF.parquet` under `root`, in (chunk, file) order
+/// (numerically: `chunk-1000` after `chunk-999`). Other names (temporary files) are skipped;
+/// none at all is an error.
+fn episodes_files_of(root: &Path) -> Result<Vec<(FileId, PathBuf)>> {
+    let dir = root.join(EPISODES_DIR);
+    let entries = |d: &Path| -> Result<Vec<(String, PathBuf, bool)>> {
+        let mut v = Vec::new();
+        for e in std::fs::read_dir(d).map_err(|e| DatasetError::io(d, e))? {
+            let e = e.map_err(|e| DatasetError::io(d, e))?;
+            let is_dir = e
+                .file_type()
+                .map_err(|x| DatasetError::io(e.path(), x))?
+                .is_dir();
+            v.push((
+                e.file_name().to_string_lossy().into_owned(),
+                e.path(),
+                is_dir,
+            ));
+        }
+        Ok(v)
+    };
+    let mut files = Vec::new();
+    if dir.is_dir() {
+        for (chunk, chunk_path, is_dir) in entries(&dir)? {
+            if !is_dir {
+                continue;
+            }
+            for (name, path, is_dir) in entries(&chunk_path)? {
+                if let Some(id) = FileId::parse(&chunk, &name).filter(|_| !is_dir) {
+                    files.push((id, path));
+                }
+            }
+        }
+    }
+    if files.is_empty() {
+        return Err(DatasetError::NotADataset {
+            path: root.to_path_buf(),
+            reason: format!("no {EPISODES_DIR}/chunk-*/file-*.parquet"),
+        });
+    }
+    files.sort();
+    for w in files.windows(2) {
+        if let [(a, pa), (b, pb)] = w
+            && a == b
+        {
+            return Err(DatasetError::NotADataset {
+                path: root.to_path_buf(),
+                reason: format!(
+                    "{} and {} are both episodes file chunk {} file {}",
+                    pa.display(),
+                    pb.display(),
+                    a.chunk,
+                    a.file
+                ),
+            });
+        }
+    }
+    Ok(files)
 }
 
 /// Fills a LeRobot path template (`{chunk_index:03d}`, `{file_index:03d}`; Python's format

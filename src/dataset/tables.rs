@@ -1,4 +1,5 @@
-//! The two metadata tables: `meta/tasks.parquet` and `meta/episodes/chunk-000/file-000.parquet`.
+//! The two metadata tables: `meta/tasks.parquet` and the episodes table, split over
+//! `meta/episodes/chunk-CCC/file-FFF.parquet` files as the data is (see [`super::finalize`]).
 
 use std::path::Path;
 use std::sync::Arc;
@@ -15,7 +16,7 @@ use super::layout::FileId;
 use super::pq;
 use super::provenance::{CANOPY_VERSION, SourceInfo};
 use super::schema::{COL_EPISODE_INDEX, COL_TASK_INDEX, item_field};
-use super::stats::{DatasetStats, Extremes};
+use super::stats::{DatasetStats, Extremes, FeatureStats, QUANTILES};
 
 pub const COL_TASK: &str = "task";
 pub const COL_TASKS: &str = "tasks";
@@ -139,9 +140,34 @@ pub fn read_tasks(path: &Path) -> Result<Vec<String>> {
         .collect()
 }
 
-/// Writes the episodes table: LeRobot's columns, canopy's source columns, and per-episode
-/// stats as LeRobot flattens them (`stats/<feature>/<min|max|mean|std|count>`).
-pub fn write_episodes(path: &Path, episodes: &[EpisodeMeta], stats: &[DatasetStats]) -> Result<()> {
+/// Bytes one row of the episodes table takes before compression: its numbers (8 bytes each,
+/// the stats lists included) and strings. Finalize plans the episodes files with it, as it
+/// plans data files with the parts' sizes.
+pub fn episode_row_bytes(episode: &EpisodeMeta, stats: &DatasetStats) -> u64 {
+    // episode_index .. meta/episodes/file_index, canopy/source_size_bytes.
+    let ints = 9 + 1;
+    let text = episode.tasks.iter().map(String::len).sum::<usize>()
+        + episode.source.path.len()
+        + episode.source.sha256.len();
+    // min, max, mean, std and the quantiles per dimension; count once.
+    let per_dim = 4 + QUANTILES.len();
+    let numbers: usize = stats
+        .features
+        .iter()
+        .map(|(_, f)| per_dim * f.dims() + 1)
+        .sum();
+    ((ints + numbers) * 8 + text) as u64
+}
+
+/// Writes one file of the episodes table (the rows of the episodes in `file`): LeRobot's
+/// columns, canopy's source columns, and per-episode stats as LeRobot flattens them
+/// (`stats/<feature>/<min|max|mean|std|count|q01|q10|q50|q90|q99>`).
+pub fn write_episodes(
+    path: &Path,
+    file: FileId,
+    episodes: &[EpisodeMeta],
+    stats: &[DatasetStats],
+) -> Result<()> {
     if stats.len() != episodes.len() {
         return Err(DatasetError::schema(
             "episodes table",
@@ -178,8 +204,8 @@ pub fn write_episodes(path: &Path, episodes: &[EpisodeMeta], stats: &[DatasetSta
         ints(&|e| e.data_file.file, COL_DATA_FILE)?,
         ints(&|e| e.dataset_from_index, COL_FROM)?,
         ints(&|e| e.dataset_to_index, COL_TO)?,
-        ints(&|_| 0, COL_META_CHUNK)?,
-        ints(&|_| 0, COL_META_FILE)?,
+        ints(&|_| file.chunk, COL_META_CHUNK)?,
+        ints(&|_| file.file, COL_META_FILE)?,
         Arc::new(StringArray::from_iter_values(
             episodes.iter().map(|e| &e.source.path),
         )),
@@ -243,21 +269,25 @@ pub fn write_episodes(path: &Path, episodes: &[EpisodeMeta], stats: &[DatasetSta
                 ));
                 columns.push(list_of(values, lens())?);
             }
-            for (stat, get) in [
-                (
-                    "mean",
-                    (|s: &super::stats::FeatureStats| s.mean.clone()) as fn(&_) -> Vec<f64>,
-                ),
-                ("std", |s| s.std.clone()),
-            ] {
-                let v: Vec<f64> = per_ep.iter().flat_map(|s| get(s)).collect();
+            // One list<double> column of `dims` values per episode.
+            let doubles = |fields: &mut Vec<Field>,
+                           columns: &mut Vec<ArrayRef>,
+                           stat: &str,
+                           v: Vec<f64>|
+             -> Result<()> {
                 fields.push(Field::new(
                     format!("stats/{name}/{stat}"),
                     list_type(DataType::Float64),
                     false,
                 ));
                 columns.push(list_of(Arc::new(Float64Array::from(v)), lens())?);
-            }
+                Ok(())
+            };
+            let flat = |get: fn(&FeatureStats) -> &[f64]| -> Vec<f64> {
+                per_ep.iter().flat_map(|s| get(s).iter().copied()).collect()
+            };
+            doubles(&mut fields, &mut columns, "mean", flat(|s| &s.mean))?;
+            doubles(&mut fields, &mut columns, "std", flat(|s| &s.std))?;
             let counts: Result<Vec<i64>> =
                 per_ep.iter().map(|s| i64_of(s.count, "count")).collect();
             fields.push(Field::new(
@@ -269,6 +299,13 @@ pub fn write_episodes(path: &Path, episodes: &[EpisodeMeta], stats: &[DatasetSta
                 Arc::new(Int64Array::from(counts?)),
                 std::iter::repeat_n(1, per_ep.len()),
             )?);
+            for (k, (stat, _)) in QUANTILES.iter().enumerate() {
+                let v: Vec<f64> = per_ep
+                    .iter()
+                    .flat_map(|s| s.quantiles[k].iter().copied())
+                    .collect();
+                doubles(&mut fields, &mut columns, stat, v)?;
+            }
         }
     }
     let schema = Arc::new(Schema::new(fields));
@@ -278,9 +315,10 @@ pub fn write_episodes(path: &Path, episodes: &[EpisodeMeta], stats: &[DatasetSta
     Ok(())
 }
 
-/// Reads the episodes table (LeRobot's columns and canopy's source columns; stats columns are
-/// left to `stats.json` readers).
-pub fn read_episodes(path: &Path) -> Result<Vec<EpisodeMeta>> {
+/// Reads one file of the episodes table, the one numbered `file` (LeRobot's columns and
+/// canopy's source columns; stats columns are left to `stats.json` readers). Rows whose
+/// `meta/episodes/chunk_index` / `file_index` name another file are an error.
+pub fn read_episodes(path: &Path, file: FileId) -> Result<Vec<EpisodeMeta>> {
     let batch = pq::read_batch(path, None)?;
     let ctx = path.display().to_string();
     let int = |name: &str| -> Result<&Int64Array> {
@@ -308,6 +346,23 @@ pub fn read_episodes(path: &Path) -> Result<Vec<EpisodeMeta>> {
         int(COL_FROM)?,
         int(COL_TO)?,
     );
+    // Where each row says it lives (LeRobot writes both columns; older converters may not).
+    if batch.column_by_name(COL_META_CHUNK).is_some() {
+        let (mc, mf) = (int(COL_META_CHUNK)?, int(COL_META_FILE)?);
+        for r in 0..batch.num_rows() {
+            let here = (mc.value(r), mf.value(r));
+            if u64::try_from(here.0) != Ok(file.chunk) || u64::try_from(here.1) != Ok(file.file) {
+                return Err(DatasetError::column(
+                    &ctx,
+                    COL_META_FILE,
+                    format!(
+                        "row {r}: says chunk {} file {}, but is in chunk {} file {}",
+                        here.0, here.1, file.chunk, file.file
+                    ),
+                ));
+            }
+        }
+    }
     // canopy's source columns; datasets LeRobot wrote have none (sources left empty).
     let has_source = batch.column_by_name(COL_SOURCE_PATH).is_some();
     let (spath, ssha, size) = if has_source {

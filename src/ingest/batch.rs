@@ -13,8 +13,8 @@ use std::time::Instant;
 use super::{IngestError, ingest_bag};
 use crate::config::{Control, Pipeline};
 use crate::dataset::{
-    ActionKind, EpisodeRecord, FinalizeOptions, IngestShape, PartKey, PartSelection, Provenance,
-    SourceInfo, finalize, part_exists, write_ingest_part,
+    ActionKind, Cache, EpisodeRecord, FinalizeOptions, IngestShape, PartKey, PartSelection,
+    Provenance, PruneSummary, SourceInfo, finalize, part_exists, write_ingest_part,
 };
 use crate::sync::DropCounts;
 
@@ -50,12 +50,17 @@ pub struct BagOutcome {
     pub seconds: f64,
 }
 
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[derive(Debug, Clone, PartialEq, Eq, Default)]
 pub struct IngestOptions {
     /// Bags converted at the same time.
     pub jobs: usize,
     /// Only inputs `i` with `i % n == index` (sorted order): `--shard index/n`.
     pub shard: Option<(usize, usize)>,
+    /// The output's cache directory (parts, finalize's scratch); `None`: `OUT.cache` beside it.
+    pub cache_dir: Option<PathBuf>,
+    /// After finalizing, drop the cached parts that are not of these bags under this config
+    /// (not with `shard`: a shard does not see the other shards' bags).
+    pub prune: bool,
 }
 
 /// The whole run.
@@ -67,6 +72,10 @@ pub struct IngestSummary {
     pub drops: DropCounts,
     pub data_files: usize,
     pub seconds: f64,
+    /// The cache directory used.
+    pub cache_dir: PathBuf,
+    /// What `prune` removed (`None` without it, or when nothing was finalized).
+    pub pruned: Option<PruneSummary>,
 }
 
 impl IngestSummary {
@@ -149,14 +158,14 @@ fn shape_of(pipeline: &Pipeline) -> IngestShape {
 fn convert_one(
     path: &Path,
     pipeline: &Pipeline,
-    out: &Path,
+    cache: &Cache,
     prov: &Provenance,
     progress: &dyn IngestProgress,
 ) -> (Option<PartKey>, BagStatus) {
     let run = || -> Result<(PartKey, BagStatus), IngestError> {
         let source = SourceInfo::from_path(path)?;
         let key = PartKey::of(&source, prov)?;
-        if part_exists(out, &key)? {
+        if part_exists(cache, &key)? {
             return Ok((key, BagStatus::Skipped));
         }
         let ep = ingest_bag(path, &pipeline.ingest, || progress.frame_done(path))?;
@@ -181,7 +190,7 @@ fn convert_one(
             frames: ep.frames,
         };
         write_ingest_part(
-            out,
+            cache,
             prov,
             &shape_of(pipeline),
             pipeline.ingest.rate_hz,
@@ -212,10 +221,14 @@ pub fn run_ingest(
     progress: &dyn IngestProgress,
 ) -> Result<IngestSummary, IngestError> {
     let started = Instant::now();
-    std::fs::create_dir_all(out).map_err(|source| IngestError::Io {
-        path: out.to_path_buf(),
-        source,
-    })?;
+    if options.prune && options.shard.is_some() {
+        return Err(IngestError::Config {
+            path: out.to_path_buf(),
+            message: "prune needs every input: run it without a shard".into(),
+        });
+    }
+    // Creates `out` too.
+    let cache = Cache::open(out, options.cache_dir.as_deref())?;
     let bags: Vec<&PathBuf> = bags
         .iter()
         .enumerate()
@@ -234,7 +247,7 @@ pub fn run_ingest(
                     let Some(path) = bags.get(i) else { break };
                     progress.bag_started(path);
                     let t = Instant::now();
-                    let (key, status) = convert_one(path, pipeline, out, &prov, progress);
+                    let (key, status) = convert_one(path, pipeline, &cache, &prov, progress);
                     let outcome = BagOutcome {
                         path: path.to_path_buf(),
                         status,
@@ -258,15 +271,20 @@ pub fn run_ingest(
         }
     }
     // A shard only converts; the unsharded run (or a later one) finalizes all parts.
-    let (episodes, frames, data_files) = if keys.is_empty() || options.shard.is_some() {
-        (0, 0, 0)
+    let (episodes, frames, data_files, pruned) = if keys.is_empty() || options.shard.is_some() {
+        (0, 0, 0, None)
     } else {
         let mut fo = FinalizeOptions::new(prov.clone(), pipeline.ingest.rate_hz);
         fo.robot_type = Some(pipeline.ingest.robot_type.clone());
         fo.names = shape_of(pipeline).feature_names();
-        fo.parts = PartSelection::Only(keys);
-        let s = finalize(out, &fo)?;
-        (s.episodes, s.frames, s.data_files.len())
+        fo.parts = PartSelection::Only(keys.clone());
+        let s = finalize(out, &cache, &fo)?;
+        let pruned = if options.prune {
+            Some(cache.prune(&keys)?)
+        } else {
+            None
+        };
+        (s.episodes, s.frames, s.data_files.len(), pruned)
     };
     Ok(IngestSummary {
         outcomes,
@@ -275,5 +293,7 @@ pub fn run_ingest(
         drops,
         data_files,
         seconds: started.elapsed().as_secs_f64(),
+        cache_dir: cache.root().to_path_buf(),
+        pruned,
     })
 }

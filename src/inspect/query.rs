@@ -9,7 +9,7 @@
 //! stderr: replacing that hook would be process-wide, so it is left alone.
 
 use std::panic::{AssertUnwindSafe, catch_unwind};
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 
 use polars::prelude::*;
 use polars::sql::SQLContext;
@@ -23,7 +23,7 @@ use crate::dataset::schema::COL_EPISODE_INDEX;
 
 /// The SQL table of the data files' rows.
 pub const FRAMES_TABLE: &str = "frames";
-/// The SQL table of `meta/episodes/**/*.parquet`.
+/// The SQL table of every `meta/episodes/chunk-*/file-*.parquet`.
 pub const EPISODES_TABLE: &str = "episodes";
 /// The SQL table of `meta/tasks.parquet`.
 pub const TASKS_TABLE: &str = "tasks";
@@ -80,19 +80,10 @@ pub fn frames(ds: &Dataset) -> Result<LazyFrame> {
     run(ds, "frames", || scan(&files))
 }
 
-/// The episodes table: every `meta/episodes/**/*.parquet`, in path order.
+/// The episodes table: every `meta/episodes/chunk-*/file-*.parquet`, in (chunk, file) order
+/// (the files the reader read, [`Dataset::episodes_files`]).
 pub fn episodes(ds: &Dataset) -> Result<LazyFrame> {
-    let dir = ds.root().join("meta/episodes");
-    let mut files = Vec::new();
-    parquet_files_under(&dir, &mut files)?;
-    files.sort();
-    if files.is_empty() {
-        return Err(InspectError::Polars {
-            root: ds.root().to_path_buf(),
-            what: "episodes".into(),
-            message: format!("no parquet files under {}", dir.display()),
-        });
-    }
+    let files = ds.episodes_files().to_vec();
     run(ds, "episodes", || scan(&files))
 }
 
@@ -100,23 +91,6 @@ pub fn episodes(ds: &Dataset) -> Result<LazyFrame> {
 pub fn tasks(ds: &Dataset) -> Result<LazyFrame> {
     let path = ds.root().join("meta/tasks.parquet");
     run(ds, "tasks", || scan(&[path]))
-}
-
-fn parquet_files_under(dir: &Path, out: &mut Vec<PathBuf>) -> Result<()> {
-    let io = |e| InspectError::Io {
-        path: dir.to_path_buf(),
-        source: e,
-    };
-    for entry in std::fs::read_dir(dir).map_err(io)? {
-        let entry = entry.map_err(io)?;
-        let path = entry.path();
-        if entry.file_type().map_err(io)?.is_dir() {
-            parquet_files_under(&path, out)?;
-        } else if path.extension().is_some_and(|e| e == "parquet") {
-            out.push(path);
-        }
-    }
-    Ok(())
 }
 
 /// One column's statistics per last-axis dimension, computed by polars: `observation.state`

@@ -33,6 +33,8 @@ pub struct DatasetSummary {
     pub episode_list: Vec<EpisodeLine>,
     pub data_files: Vec<DataFile>,
     pub data_bytes: u64,
+    /// The episodes table's files (`meta/episodes/chunk-*/file-*.parquet`), relative, in order.
+    pub episodes_files: Vec<String>,
     pub columns: Vec<ColumnSummary>,
     pub canon: Option<CanonInfo>,
 }
@@ -159,6 +161,11 @@ pub fn summarize(ds: &Dataset) -> Result<DatasetSummary> {
             .collect(),
         data_files,
         data_bytes,
+        episodes_files: ds
+            .episodes_files()
+            .iter()
+            .map(|p| p.strip_prefix(ds.root()).unwrap_or(p).display().to_string())
+            .collect(),
         columns,
         canon,
     })
@@ -298,7 +305,16 @@ impl fmt::Display for DatasetSummary {
         for d in &self.data_files {
             writeln!(f, "  {}  {}", d.path, bytes(d.bytes))?;
         }
-        writeln!(f, "Episodes table:")?;
+        writeln!(
+            f,
+            "Episodes table:    {} file{}",
+            self.episodes_files.len(),
+            if self.episodes_files.len() == 1 {
+                ""
+            } else {
+                "s"
+            }
+        )?;
         writeln!(
             f,
             "  {:>5}  {:>6}  {:>7}  source",

@@ -31,7 +31,7 @@ use canopy::config::{CanonConfig, Estimator, Group};
 use canopy::dataset::frames::{column, flat_values};
 use canopy::dataset::schema::{COL_COLORS, SchemaDoc};
 use canopy::dataset::{
-    ActionKind, Dataset, EpisodeRecord, FinalizeOptions, FrameRecord, IngestShape, PartKey,
+    ActionKind, Cache, Dataset, EpisodeRecord, FinalizeOptions, FrameRecord, IngestShape, PartKey,
     Provenance, SourceInfo, config_hash, finalize, write_ingest_part,
 };
 use canopy::geometry::sample::{random_planar_se3, random_rotation, random_se3, uniform};
@@ -903,12 +903,13 @@ fn clouds_dataset(out: &Path, shape: &IngestShape, episodes: &[EpisodeRecord]) {
         "ingest",
         format!("[ingest]\nn_points = {}\n", shape.n_points),
     );
+    let cache = Cache::open(out, None).unwrap();
     for e in episodes {
-        write_ingest_part(out, &prov, shape, RATE_HZ, e).unwrap();
+        write_ingest_part(&cache, &prov, shape, RATE_HZ, e).unwrap();
     }
     let mut opts = FinalizeOptions::new(prov, RATE_HZ);
     opts.names = shape.feature_names();
-    finalize(out, &opts).unwrap();
+    finalize(out, &cache, &opts).unwrap();
 }
 
 fn canonical_doc() -> SchemaDoc {
@@ -1016,7 +1017,10 @@ fn canon_stage_writes_exactly_the_schema_and_the_values() {
         }
         let prov_hash = s.config_hash.clone();
         let part = PartKey::new(&eps[0].source.sha256, &prov_hash).unwrap();
-        assert_eq!(parquet_schema(&part.path(&out)), want);
+        assert_eq!(
+            parquet_schema(&part.path(&Cache::open(&out, None).unwrap())),
+            want
+        );
         let info = ds.info();
         let feat = info.features.get("neighbors").unwrap();
         assert_eq!(

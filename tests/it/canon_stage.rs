@@ -179,7 +179,7 @@ fn a_damaged_part_is_recomputed_not_trusted() {
     let run = || canonicalize(&clouds, &canonical, &pipeline);
     let first = run();
     assert_eq!((first.computed, first.skipped), (4, 0));
-    let mut parts: Vec<PathBuf> = std::fs::read_dir(canonical.join(".parts"))
+    let mut parts: Vec<PathBuf> = std::fs::read_dir(root.join("canonical.cache/parts"))
         .unwrap()
         .map(|e| e.unwrap().path())
         .filter(|p| p.extension().is_some_and(|x| x == "parquet"))

@@ -1,5 +1,6 @@
 //! Integration tests of the dataset layer on realistic (random but plausible, seeded) episodes:
-//! parts, finalize (files, chunks, meta, stats), read-back, the schema file, atomic writes.
+//! parts, finalize (files, chunks, meta, stats), read-back, the schema file, atomic writes, and
+//! the cache beside the dataset (its parts, the move from the old `.parts`, prune).
 //!
 //! `CANOPY_KEEP_DATASET=DIR` makes `keep_datasets_for_python_checks` leave two datasets in
 //! `DIR/colors` and `DIR/plain` for `tests/python/check_dataset.py`.
@@ -8,11 +9,11 @@ use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
 use arrow::datatypes::Schema;
-use canopy::dataset::layout::{FileId, PARTS_DIR, STAGING_DIR};
+use canopy::dataset::layout::{FileId, LEGACY_PARTS_DIR, PARTS_DIR};
 use canopy::dataset::provenance::{KEY_CONFIG, KEY_INPUTS, KEY_STAGE, KEY_VERSION, find_key};
 use canopy::dataset::schema::{COL_COLORS, SchemaDoc};
 use canopy::dataset::{
-    ActionKind, Dataset, DatasetError, EpisodeRecord, FinalizeOptions, FrameRecord, Info,
+    ActionKind, Cache, Dataset, DatasetError, EpisodeRecord, FinalizeOptions, FrameRecord, Info,
     IngestShape, PartKey, PartSelection, Provenance, SourceInfo, config_hash, finalize,
     ingest_batch, part_exists, plan_files, read_part_info, write_ingest_part,
 };
@@ -21,11 +22,22 @@ use rand_chacha::ChaCha8Rng;
 
 const RATE_HZ: f64 = 10.0;
 
+/// A dataset directory `ds` in a fresh scratch directory (its default cache `ds.cache` lands
+/// beside it, inside the scratch directory); [`cleanup`] removes both.
 fn scratch(name: &str) -> PathBuf {
     let dir = std::env::temp_dir().join(format!("canopy-it-dataset-{name}-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&dir);
     std::fs::create_dir_all(&dir).unwrap();
-    dir
+    dir.join("ds")
+}
+
+fn cleanup(out: &Path) {
+    std::fs::remove_dir_all(out.parent().unwrap()).unwrap();
+}
+
+/// The default cache of the dataset `out`.
+fn cache_of(out: &Path) -> Cache {
+    Cache::open(out, None).unwrap()
 }
 
 fn provenance(tag: &str) -> Provenance {
@@ -67,7 +79,7 @@ fn rot6d(q: [f32; 4]) -> [f32; 6] {
 /// A plausible episode: a tabletop cloud in the paper's 0.95 x 0.50 x 0.74 m box, an EE pose
 /// random walk, absolute actions = next state (6D rotation) or relative small deltas, ticks
 /// with occasional drops, stamps 100 ms apart with jitter.
-fn episode(
+pub(crate) fn episode(
     rng: &mut ChaCha8Rng,
     shape: &IngestShape,
     frames: usize,
@@ -145,7 +157,7 @@ fn episode(
     }
 }
 
-/// Writes the parts of `episodes` and finalizes them.
+/// Writes the parts of `episodes` (in `out`'s default cache) and finalizes them.
 fn build(
     out: &Path,
     prov: &Provenance,
@@ -154,15 +166,26 @@ fn build(
     size_mb: u64,
     chunks_size: u64,
 ) -> FinalizeOptions {
-    for e in episodes {
-        write_ingest_part(out, prov, shape, RATE_HZ, e).unwrap();
-    }
     let mut opts = FinalizeOptions::new(prov.clone(), RATE_HZ);
     opts.data_files_size_in_mb = size_mb;
     opts.chunks_size = chunks_size;
+    build_with(out, shape, episodes, opts)
+}
+
+/// [`build`] with finalize options of the caller's (robot type and names filled in).
+pub(crate) fn build_with(
+    out: &Path,
+    shape: &IngestShape,
+    episodes: &[EpisodeRecord],
+    mut opts: FinalizeOptions,
+) -> FinalizeOptions {
+    let cache = cache_of(out);
+    for e in episodes {
+        write_ingest_part(&cache, &opts.provenance, shape, RATE_HZ, e).unwrap();
+    }
     opts.robot_type = Some("franka".into());
     opts.names = shape.feature_names();
-    finalize(out, &opts).unwrap();
+    finalize(out, &cache, &opts).unwrap();
     opts
 }
 
@@ -212,8 +235,10 @@ fn part_is_named_by_hashes_and_found_on_rerun() {
     let prov = provenance("part");
     let ep = episode(&mut rng, &shape, 20, "bags/a", "pick the cube");
     let key = PartKey::of(&ep.source, &prov).unwrap();
-    assert!(!part_exists(&out, &key).unwrap());
-    let path = write_ingest_part(&out, &prov, &shape, RATE_HZ, &ep).unwrap();
+    let cache = cache_of(&out);
+    assert_eq!(cache.root(), out.with_file_name("ds.cache"));
+    assert!(!part_exists(&cache, &key).unwrap());
+    let path = write_ingest_part(&cache, &prov, &shape, RATE_HZ, &ep).unwrap();
     assert_eq!(
         path.file_name().unwrap().to_string_lossy(),
         format!(
@@ -222,16 +247,16 @@ fn part_is_named_by_hashes_and_found_on_rerun() {
             &prov.config_hash()[..16]
         )
     );
-    assert_eq!(path, out.join(PARTS_DIR).join(key.file_name()));
-    assert!(part_exists(&out, &key).unwrap());
+    assert_eq!(path, cache.root().join(PARTS_DIR).join(key.file_name()));
+    assert!(part_exists(&cache, &key).unwrap());
     // Another config does not find it; the same input and config does (the re-run skips).
     let other = PartKey::of(&ep.source, &provenance("other")).unwrap();
-    assert!(!part_exists(&out, &other).unwrap());
+    assert!(!part_exists(&cache, &other).unwrap());
     let modified = SourceInfo {
         sha256: config_hash("changed bytes"),
         ..ep.source.clone()
     };
-    assert!(!part_exists(&out, &PartKey::of(&modified, &prov).unwrap()).unwrap());
+    assert!(!part_exists(&cache, &PartKey::of(&modified, &prov).unwrap()).unwrap());
 
     let info = read_part_info(&path).unwrap();
     assert_eq!(info.source, ep.source);
@@ -239,8 +264,13 @@ fn part_is_named_by_hashes_and_found_on_rerun() {
     assert_eq!(info.stage, "ingest");
     assert_eq!(info.config_hash, prov.config_hash());
     assert_eq!(info.num_rows, 20);
-    assert_eq!(tree(&out), vec![format!("{PARTS_DIR}/{}", key.file_name())]);
-    std::fs::remove_dir_all(&out).unwrap();
+    // The part is in the cache, not in the dataset directory.
+    assert_eq!(
+        tree(cache.root()),
+        vec![format!("{PARTS_DIR}/{}", key.file_name())]
+    );
+    assert!(tree(&out).is_empty(), "{:?}", tree(&out));
+    cleanup(&out);
 }
 
 #[test]
@@ -286,7 +316,7 @@ fn finalize_splits_files_numbers_episodes_and_reads_back_exactly() {
         .iter()
         .map(|e| {
             let k = PartKey::of(&e.source, &prov).unwrap();
-            std::fs::metadata(k.path(&out)).unwrap().len()
+            std::fs::metadata(k.path(&cache_of(&out))).unwrap().len()
         })
         .collect();
     let plan = plan_files(&part_sizes, 1024 * 1024, 1000).unwrap();
@@ -416,8 +446,9 @@ fn finalize_splits_files_numbers_episodes_and_reads_back_exactly() {
         "{:?}",
         tree(&out)
     );
-    assert!(!out.join(STAGING_DIR).exists());
-    std::fs::remove_dir_all(&out).unwrap();
+    assert!(!cache_of(&out).staging_dir().exists());
+    assert_only_dataset_files(&out, total_frames as u64);
+    cleanup(&out);
 }
 
 #[test]
@@ -522,7 +553,7 @@ fn info_json_has_every_lerobot_v3_key() {
             c.name
         );
     }
-    std::fs::remove_dir_all(&out).unwrap();
+    cleanup(&out);
 }
 
 #[test]
@@ -566,7 +597,7 @@ fn data_files_have_exactly_the_schema_of_schemas_ingest_json() {
         }
         // Parts hold the same columns.
         let k = PartKey::of(&eps[0].source, &prov).unwrap();
-        assert_eq!(parquet_schema(&k.path(&out)), want);
+        assert_eq!(parquet_schema(&k.path(&cache_of(&out))), want);
         // And the in-memory batch before any file.
         let b = ingest_batch(shape, RATE_HZ, &eps[0].frames).unwrap();
         assert_eq!(Schema::new(b.schema().fields().clone()), want);
@@ -577,7 +608,7 @@ fn data_files_have_exactly_the_schema_of_schemas_ingest_json() {
                 assert_eq!(&p, field.data_type(), "{}", col.name);
             }
         }
-        std::fs::remove_dir_all(&out).unwrap();
+        cleanup(&out);
     }
 }
 
@@ -795,7 +826,7 @@ fn stats_equal_an_independent_computation() {
     let mut want: Vec<&str> = ds.info().features.keys().collect();
     want.sort();
     assert_eq!(keys, want);
-    std::fs::remove_dir_all(&out).unwrap();
+    cleanup(&out);
 }
 
 #[test]
@@ -834,7 +865,7 @@ fn small_chunks_size_numbers_chunks_on_disk() {
     for (i, e) in sorted_by_path(&eps).iter().enumerate() {
         assert_eq!(&ds.read_ingest_episode(i).unwrap(), e);
     }
-    std::fs::remove_dir_all(&out).unwrap();
+    cleanup(&out);
 }
 
 #[test]
@@ -855,24 +886,24 @@ fn interrupted_writes_never_appear_in_the_dataset() {
 
     // A crashed part write: a temporary file that was never renamed.
     let crashed = episode(&mut rng, &shape, 10, "i9", "t");
+    let cache = cache_of(&out);
     let name = PartKey::of(&crashed.source, &prov).unwrap().file_name();
-    let temp = out.join(PARTS_DIR).join(format!(".{name}.4242-0.tmp"));
+    let temp = cache.parts_dir().join(format!(".{name}.4242-0.tmp"));
     std::fs::write(&temp, b"PAR1 half a footer").unwrap();
-    assert!(!part_exists(&out, &PartKey::of(&crashed.source, &prov).unwrap()).unwrap());
+    assert!(!part_exists(&cache, &PartKey::of(&crashed.source, &prov).unwrap()).unwrap());
     // A crashed finalize: a staging directory with a half data file.
-    std::fs::create_dir_all(out.join(STAGING_DIR).join("data/chunk-000")).unwrap();
+    std::fs::create_dir_all(cache.staging_dir().join("data/chunk-000")).unwrap();
     std::fs::write(
-        out.join(STAGING_DIR)
-            .join("data/chunk-000/file-007.parquet"),
+        cache.staging_dir().join("data/chunk-000/file-007.parquet"),
         b"junk",
     )
     .unwrap();
 
     // Re-finalize with fewer episodes (a part removed) and one file: stale files must go.
-    std::fs::remove_file(PartKey::of(&eps[2].source, &prov).unwrap().path(&out)).unwrap();
+    std::fs::remove_file(PartKey::of(&eps[2].source, &prov).unwrap().path(&cache)).unwrap();
     let mut opts = opts;
     opts.data_files_size_in_mb = 100;
-    let summary = finalize(&out, &opts).unwrap();
+    let summary = finalize(&out, &cache, &opts).unwrap();
     assert_eq!(summary.episodes, 2);
     assert_eq!(
         summary.data_files,
@@ -881,7 +912,7 @@ fn interrupted_writes_never_appear_in_the_dataset() {
     let ds = Dataset::open(&out).unwrap();
     assert_eq!(ds.info().total_episodes, 2);
     assert_eq!(tree(&out.join("data")), vec!["chunk-000/file-000.parquet"]);
-    assert!(!out.join(STAGING_DIR).exists());
+    assert!(!cache.staging_dir().exists());
     for (i, e) in sorted_by_path(&eps[..2]).iter().enumerate() {
         assert_eq!(&ds.read_ingest_episode(i).unwrap(), e);
     }
@@ -895,9 +926,9 @@ fn interrupted_writes_never_appear_in_the_dataset() {
         Err(DatasetError::NotADataset { .. }) => {}
         other => panic!("expected NotADataset, got {other:?}"),
     }
-    finalize(&out, &opts).unwrap();
+    finalize(&out, &cache, &opts).unwrap();
     assert_eq!(Dataset::open(&out).unwrap().info().total_episodes, 2);
-    std::fs::remove_dir_all(&out).unwrap();
+    cleanup(&out);
 }
 
 #[test]
@@ -913,16 +944,17 @@ fn changed_inputs_and_bad_frames_are_errors_not_guesses() {
     let a = episode(&mut rng, &shape, 6, "bag/x", "t");
     let mut a2 = episode(&mut rng, &shape, 8, "bag/x", "t");
     a2.source.sha256 = config_hash("bag/x, edited");
-    write_ingest_part(&out, &prov, &shape, RATE_HZ, &a).unwrap();
-    write_ingest_part(&out, &prov, &shape, RATE_HZ, &a2).unwrap();
+    let cache = cache_of(&out);
+    write_ingest_part(&cache, &prov, &shape, RATE_HZ, &a).unwrap();
+    write_ingest_part(&cache, &prov, &shape, RATE_HZ, &a2).unwrap();
     let mut opts = FinalizeOptions::new(prov.clone(), RATE_HZ);
-    match finalize(&out, &opts) {
+    match finalize(&out, &cache, &opts) {
         Err(DatasetError::DuplicateSource { source_path, .. }) => assert_eq!(source_path, "bag/x"),
         other => panic!("expected DuplicateSource, got {other:?}"),
     }
     // The run's own inputs select the new part.
     opts.parts = PartSelection::Only(vec![PartKey::of(&a2.source, &prov).unwrap()]);
-    finalize(&out, &opts).unwrap();
+    finalize(&out, &cache, &opts).unwrap();
     let ds = Dataset::open(&out).unwrap();
     assert_eq!(ds.read_ingest_episode(0).unwrap(), a2);
     // A missing part is named.
@@ -933,13 +965,13 @@ fn changed_inputs_and_bad_frames_are_errors_not_guesses() {
     };
     opts.parts = PartSelection::Only(vec![PartKey::of(&ghost, &prov).unwrap()]);
     assert!(matches!(
-        finalize(&out, &opts),
+        finalize(&out, &cache, &opts),
         Err(DatasetError::MissingPart { .. })
     ));
     // No parts of another config.
     let other = FinalizeOptions::new(provenance("nothing"), RATE_HZ);
     assert!(matches!(
-        finalize(&out, &other),
+        finalize(&out, &cache, &other),
         Err(DatasetError::NoParts { .. })
     ));
 
@@ -979,12 +1011,14 @@ fn changed_inputs_and_bad_frames_are_errors_not_guesses() {
         frames: vec![],
         ..a.clone()
     };
-    assert!(write_ingest_part(&out, &provenance("empty"), &shape, RATE_HZ, &empty).is_err());
-    std::fs::remove_dir_all(&out).unwrap();
+    assert!(write_ingest_part(&cache, &provenance("empty"), &shape, RATE_HZ, &empty).is_err());
+    cleanup(&out);
 }
 
 /// Writes two datasets for `tests/python/check_dataset.py` to `$CANOPY_KEEP_DATASET/{colors,plain}`
-/// (kept), or to a temporary directory (removed); checks them either way.
+/// (kept), or to a temporary directory (removed); checks them either way. `colors` spans
+/// several data files and several episodes files (a 6000-byte file limit: two episode rows a
+/// file), so the Python readers are checked on a split episodes table too.
 #[test]
 fn keep_datasets_for_python_checks() {
     let keep = std::env::var_os("CANOPY_KEEP_DATASET").map(PathBuf::from);
@@ -998,7 +1032,7 @@ fn keep_datasets_for_python_checks() {
                 colors: true,
                 action: ActionKind::Absolute,
             },
-            1u64,
+            Some(6000u64),
         ),
         (
             "plain",
@@ -1007,12 +1041,13 @@ fn keep_datasets_for_python_checks() {
                 colors: false,
                 action: ActionKind::Relative,
             },
-            100u64,
+            None,
         ),
     ];
-    for (name, shape, size_mb) in cases {
+    for (name, shape, limit) in cases {
         let out = root.join(name);
         let _ = std::fs::remove_dir_all(&out);
+        let _ = std::fs::remove_dir_all(out.with_file_name(format!("{name}.cache")));
         let prov = provenance(name);
         let eps: Vec<_> = (0..6)
             .map(|i| {
@@ -1025,18 +1060,498 @@ fn keep_datasets_for_python_checks() {
                 )
             })
             .collect();
-        build(&out, &prov, &shape, &eps, size_mb, 1000);
+        let mut opts = FinalizeOptions::new(prov.clone(), RATE_HZ);
+        opts.file_size_limit_bytes = limit;
+        build_with(&out, &shape, &eps, opts);
         let ds = Dataset::open(&out).unwrap();
         assert_eq!(ds.info().total_episodes, 6);
-        assert_eq!(
-            ds.info().total_frames,
-            eps.iter().map(|e| e.frames.len() as u64).sum::<u64>()
-        );
-        if shape.colors {
-            assert!(ds.data_files().unwrap().len() >= 2);
+        let frames = eps.iter().map(|e| e.frames.len() as u64).sum::<u64>();
+        assert_eq!(ds.info().total_frames, frames);
+        if limit.is_some() {
+            assert_eq!(ds.data_files().unwrap().len(), 6);
+            assert_eq!(ds.episodes_files().len(), 3);
         }
+        assert_only_dataset_files(&out, frames);
     }
     if keep.is_none() {
-        std::fs::remove_dir_all(&root).unwrap();
+        cleanup(&root);
     }
+}
+
+/// Every Parquet file under the dataset directory is in `data/` or `meta/`, nothing else is
+/// there at all (the parts live in the cache), and the data files hold exactly `frames` rows:
+/// a query over `DATASET/data/**/*.parquet` counts the frames once.
+pub(crate) fn assert_only_dataset_files(out: &Path, frames: u64) {
+    let files = tree(out);
+    for f in &files {
+        assert!(
+            f.starts_with("data/") || f.starts_with("meta/"),
+            "{}: {f} is neither data nor meta",
+            out.display()
+        );
+    }
+    let rows: u64 = files
+        .iter()
+        .filter(|f| f.starts_with("data/"))
+        .map(|f| {
+            let (meta, _) = canopy::dataset::pq::read_metadata(&out.join(f)).unwrap();
+            meta.file_metadata().num_rows() as u64
+        })
+        .sum();
+    assert_eq!(rows, frames, "rows under {}/data", out.display());
+}
+
+/// numpy's `np.quantile(x, q)` (`linear`) written out plainly: h = (n - 1) q, then
+/// x[floor h] + (h - floor h) (x[floor h + 1] - x[floor h]).
+fn numpy_quantile(values: &[f64], q: f64) -> f64 {
+    let mut v = values.to_vec();
+    v.sort_by(f64::total_cmp);
+    let h = (v.len() - 1) as f64 * q;
+    let lo = h.floor() as usize;
+    let hi = (lo + 1).min(v.len() - 1);
+    v[lo] + (h - lo as f64) * (v[hi] - v[lo])
+}
+
+/// Quantiles per episode (the episodes table) against a plain numpy-style computation, and
+/// `stats.json`'s quantiles as LeRobot aggregates them: the minimum over episodes for q01 q10
+/// q50, the maximum for q90 q99.
+#[test]
+fn quantiles_per_episode_and_their_dataset_envelope() {
+    let out = scratch("quantiles");
+    let mut rng = ChaCha8Rng::seed_from_u64(41);
+    let shape = IngestShape {
+        n_points: 32,
+        colors: true,
+        action: ActionKind::Absolute,
+    };
+    let prov = provenance("quantiles");
+    let eps: Vec<_> = (0..4)
+        .map(|i| episode(&mut rng, &shape, 9 + 13 * i, &format!("q/{i}"), "t"))
+        .collect();
+    let mut opts = FinalizeOptions::new(prov, RATE_HZ);
+    // Two episodes files, so the rows are read back across files.
+    opts.file_size_limit_bytes = Some(6000);
+    build_with(&out, &shape, &eps, opts);
+    let ds = Dataset::open(&out).unwrap();
+    assert!(ds.episodes_files().len() >= 2, "{:?}", ds.episodes_files());
+    let stats = ds.stats_json().unwrap();
+    let qs = [
+        ("q01", 0.01),
+        ("q10", 0.10),
+        ("q50", 0.50),
+        ("q90", 0.90),
+        ("q99", 0.99),
+    ];
+    // One column's per-episode rows (state 8 dims, points 3, colors 3, timestamp 1).
+    type Getter = fn(&FrameRecord) -> Vec<Vec<f64>>;
+    let columns: [(&str, Getter); 4] = [
+        ("observation.state", |f| {
+            vec![f.state.iter().map(|x| f64::from(*x)).collect()]
+        }),
+        ("observation.points", |f| {
+            f.points
+                .iter()
+                .map(|p| p.iter().map(|x| f64::from(*x)).collect())
+                .collect()
+        }),
+        ("observation.colors", |f| {
+            f.colors
+                .as_ref()
+                .unwrap()
+                .iter()
+                .map(|c| c.iter().map(|x| f64::from(*x)).collect())
+                .collect()
+        }),
+        ("timestamp", |f| {
+            vec![vec![f64::from((f.tick as f64 / RATE_HZ) as f32)]]
+        }),
+    ];
+    let mut rows = Vec::new();
+    for f in ds.episodes_files() {
+        rows.push(canopy::dataset::pq::read_batch(f, None).unwrap());
+    }
+    let table = arrow::compute::concat_batches(&rows[0].schema(), &rows).unwrap();
+    use arrow::array::AsArray;
+    let cell = |col: &str, row: usize| -> Vec<f64> {
+        table
+            .column_by_name(col)
+            .unwrap_or_else(|| panic!("{col}"))
+            .as_list::<i32>()
+            .value(row)
+            .as_primitive::<arrow::datatypes::Float64Type>()
+            .values()
+            .to_vec()
+    };
+    let sorted = sorted_by_path(&eps);
+    let mut checked = 0;
+    for (name, get) in columns {
+        let dims = get(&sorted[0].frames[0])[0].len();
+        let mut envelope: Vec<Vec<f64>> = Vec::new();
+        for (e, ep) in sorted.iter().enumerate() {
+            let values: Vec<Vec<f64>> = ep.frames.iter().flat_map(get).collect();
+            let want: Vec<Vec<f64>> = qs
+                .iter()
+                .map(|(_, q)| {
+                    (0..dims)
+                        .map(|d| {
+                            let v: Vec<f64> = values.iter().map(|r| r[d]).collect();
+                            numpy_quantile(&v, *q)
+                        })
+                        .collect()
+                })
+                .collect();
+            for ((key, _), w) in qs.iter().zip(&want) {
+                let got = cell(&format!("stats/{name}/{key}"), e);
+                for d in 0..dims {
+                    let tol = 1e-12 * w[d].abs().max(1.0);
+                    assert!(
+                        (got[d] - w[d]).abs() <= tol,
+                        "episode {e} {name} {key}[{d}]: {} vs {}",
+                        got[d],
+                        w[d]
+                    );
+                    checked += 1;
+                }
+            }
+            if envelope.is_empty() {
+                envelope = want;
+            } else {
+                for (k, w) in want.iter().enumerate() {
+                    for d in 0..dims {
+                        envelope[k][d] = if k < 3 {
+                            envelope[k][d].min(w[d])
+                        } else {
+                            envelope[k][d].max(w[d])
+                        };
+                    }
+                }
+            }
+        }
+        for (k, (key, _)) in qs.iter().enumerate() {
+            let got: Vec<f64> = stats[name][key]
+                .as_array()
+                .unwrap_or_else(|| panic!("stats.json {name}.{key}"))
+                .iter()
+                .map(|v| v.as_f64().unwrap())
+                .collect();
+            for d in 0..dims {
+                assert!(
+                    (got[d] - envelope[k][d]).abs() <= 1e-12 * envelope[k][d].abs().max(1.0),
+                    "stats.json {name}.{key}[{d}]"
+                );
+            }
+        }
+    }
+    assert_eq!(checked, 4 * 5 * (8 + 3 + 3 + 1));
+    cleanup(&out);
+}
+
+/// A dataset spanning several data files and several episodes files (a small canopy file
+/// limit, as LeRobot splits both by `data_files_size_in_mb`): the reader sees every episode
+/// and frame, each episodes row names the file it is in, and rows fill files as the plan of
+/// their estimated sizes says (a file's Parquet footer, ~40 kB for ~250 stats columns, is not
+/// in the estimate: it matters only at limits far below LeRobot's 100 MB).
+#[test]
+fn several_data_and_episodes_files_read_back_whole() {
+    let out = scratch("split");
+    let mut rng = ChaCha8Rng::seed_from_u64(42);
+    let shape = IngestShape {
+        n_points: 48,
+        colors: false,
+        action: ActionKind::Relative,
+    };
+    let prov = provenance("split");
+    let eps: Vec<_> = (0..9)
+        .map(|i| episode(&mut rng, &shape, 3 + i % 4, &format!("split/{i:02}"), "t"))
+        .collect();
+    // About two episodes rows (2 kB each before compression) per file.
+    let limit = 5_000u64;
+    let mut opts = FinalizeOptions::new(prov, RATE_HZ);
+    opts.file_size_limit_bytes = Some(limit);
+    opts.chunks_size = 2;
+    let opts = build_with(&out, &shape, &eps, opts);
+    let cache = cache_of(&out);
+    let summary = finalize(&out, &cache, &opts).unwrap();
+    let ds = Dataset::open(&out).unwrap();
+    // info.json keeps LeRobot's MiB key; the byte limit is canopy's own.
+    assert_eq!(ds.info().data_files_size_in_mb, 100);
+    let data = ds.data_files().unwrap();
+    assert!(data.len() >= 2, "{data:?}");
+    assert!(
+        summary.episodes_files.len() >= 3,
+        "{:?}",
+        summary.episodes_files
+    );
+    // Files on disk are exactly the summary's, numbered in chunks of 2.
+    let listed: Vec<PathBuf> = ds
+        .episodes_files()
+        .iter()
+        .map(|p| p.strip_prefix(&out).unwrap().to_path_buf())
+        .collect();
+    assert_eq!(listed, summary.episodes_files);
+    let on_disk: Vec<String> = tree(&out.join("meta/episodes"));
+    let want: Vec<String> = (0..summary.episodes_files.len() as u64)
+        .map(|i| format!("chunk-{:03}/file-{:03}.parquet", i / 2, i % 2))
+        .collect();
+    assert_eq!(on_disk, want);
+    // Rows go to files as plan_files puts rows of their estimated sizes.
+    let row_bytes: Vec<u64> = ds
+        .episodes()
+        .iter()
+        .enumerate()
+        .map(|(i, e)| {
+            let b = ds.read_episode(i).unwrap();
+            let st = canopy::dataset::DatasetStats::of_batch(&b, "test").unwrap();
+            canopy::dataset::tables::episode_row_bytes(e, &st)
+        })
+        .collect();
+    assert!(row_bytes.iter().all(|b| *b * 2 <= limit && *b * 3 > limit));
+    let plan = plan_files(&row_bytes, limit, 2).unwrap();
+    let mut planned: Vec<FileId> = plan.clone();
+    planned.dedup();
+    assert_eq!(planned.len(), summary.episodes_files.len());
+    // Each file's rows name it.
+    let mut rows_seen = 0;
+    for (i, f) in ds.episodes_files().iter().enumerate() {
+        let b = canopy::dataset::pq::read_batch(f, None).unwrap();
+        let ints = |c: &str| -> Vec<i64> {
+            b.column_by_name(c)
+                .unwrap()
+                .as_any()
+                .downcast_ref::<arrow::array::Int64Array>()
+                .unwrap()
+                .values()
+                .to_vec()
+        };
+        let n = b.num_rows();
+        assert_eq!(ints("meta/episodes/chunk_index"), vec![i as i64 / 2; n]);
+        assert_eq!(ints("meta/episodes/file_index"), vec![i as i64 % 2; n]);
+        assert_eq!(n, plan.iter().filter(|p| **p == planned[i]).count());
+        rows_seen += n;
+    }
+    assert_eq!(rows_seen, 9);
+    // Every episode and frame reads back.
+    assert_eq!(ds.episodes().len(), 9);
+    for (i, e) in sorted_by_path(&eps).iter().enumerate() {
+        assert_eq!(&ds.read_ingest_episode(i).unwrap(), e, "episode {i}");
+    }
+    let frames: u64 = eps.iter().map(|e| e.frames.len() as u64).sum();
+    assert_eq!(ds.info().total_frames, frames);
+    assert_only_dataset_files(&out, frames);
+
+    // A row that names another file is an error naming it, not a silent mix-up.
+    let second = ds.episodes_files()[1].clone();
+    std::fs::rename(&second, second.with_file_name("file-007.parquet")).unwrap();
+    match Dataset::open(&out) {
+        Err(DatasetError::Column { reason, .. }) => {
+            assert!(reason.contains("is in chunk 0 file 7"), "{reason}")
+        }
+        other => panic!("expected a column error, got {other:?}"),
+    }
+    cleanup(&out);
+}
+
+/// A dataset written before the cache moved out kept its parts in `DATASET/.parts`: the next
+/// `Cache::open` moves them into `DATASET.cache/parts` by rename (same inodes), removes the old
+/// layout's scratch directories, and finalize finds every part there.
+#[test]
+fn old_parts_folder_moves_into_the_cache() {
+    use std::os::unix::fs::MetadataExt;
+    let out = scratch("legacy");
+    let mut rng = ChaCha8Rng::seed_from_u64(43);
+    let shape = IngestShape {
+        n_points: 16,
+        colors: false,
+        action: ActionKind::Absolute,
+    };
+    let prov = provenance("legacy");
+    let eps: Vec<_> = (0..3)
+        .map(|i| episode(&mut rng, &shape, 5, &format!("l/{i}"), "t"))
+        .collect();
+    build(&out, &prov, &shape, &eps, 100, 1000);
+    let cache_dir = out.with_file_name("ds.cache");
+    let key = |e: &EpisodeRecord| PartKey::of(&e.source, &prov).unwrap().file_name();
+    // The old layout: parts inside the dataset, no cache, scratch folders of a crashed finalize.
+    std::fs::rename(cache_dir.join(PARTS_DIR), out.join(LEGACY_PARTS_DIR)).unwrap();
+    std::fs::remove_dir_all(&cache_dir).unwrap();
+    std::fs::create_dir_all(out.join(".finalize.tmp/data")).unwrap();
+    std::fs::write(out.join(".finalize.tmp/data/x.parquet"), b"junk").unwrap();
+    let inode = |p: &Path| std::fs::metadata(p).unwrap().ino();
+    let before: Vec<u64> = eps
+        .iter()
+        .map(|e| inode(&out.join(LEGACY_PARTS_DIR).join(key(e))))
+        .collect();
+
+    let cache = cache_of(&out);
+    assert_eq!(cache.root(), cache_dir);
+    let after: Vec<u64> = eps
+        .iter()
+        .map(|e| inode(&cache.parts_dir().join(key(e))))
+        .collect();
+    assert_eq!(before, after, "moved by rename, not copied");
+    assert!(!out.join(LEGACY_PARTS_DIR).exists());
+    assert!(!out.join(".finalize.tmp").exists());
+    let frames: u64 = eps.iter().map(|e| e.frames.len() as u64).sum();
+    assert_only_dataset_files(&out, frames);
+    let summary = finalize(&out, &cache, &FinalizeOptions::new(prov.clone(), RATE_HZ)).unwrap();
+    assert_eq!(summary.episodes, 3);
+
+    // Parts in both places (an old tool wrote one more): merged per part, the old folder goes.
+    let extra = episode(&mut rng, &shape, 4, "l/9", "t");
+    let moved = cache.parts_dir().join(key(&eps[0]));
+    std::fs::create_dir_all(out.join(LEGACY_PARTS_DIR)).unwrap();
+    let staging = Cache::open(&out.with_file_name("other"), None).unwrap();
+    let written = write_ingest_part(&staging, &prov, &shape, RATE_HZ, &extra).unwrap();
+    std::fs::rename(&written, out.join(LEGACY_PARTS_DIR).join(key(&extra))).unwrap();
+    std::fs::copy(&moved, out.join(LEGACY_PARTS_DIR).join(key(&eps[0]))).unwrap();
+    let extra_inode = inode(&out.join(LEGACY_PARTS_DIR).join(key(&extra)));
+    let cache = cache_of(&out);
+    assert_eq!(inode(&cache.parts_dir().join(key(&extra))), extra_inode);
+    assert_eq!(inode(&moved), after[0], "the cache's own copy stays");
+    assert!(!out.join(LEGACY_PARTS_DIR).exists());
+    assert_eq!(
+        finalize(&out, &cache, &FinalizeOptions::new(prov, RATE_HZ))
+            .unwrap()
+            .episodes,
+        4
+    );
+
+    // A cache inside the dataset (or the dataset inside its cache) is refused.
+    for bad in [
+        out.join("cache"),
+        out.clone(),
+        out.parent().unwrap().to_path_buf(),
+    ] {
+        match Cache::open(&out, Some(&bad)) {
+            Err(DatasetError::Option { key, .. }) => assert_eq!(key, "cache_dir"),
+            other => panic!("{bad:?}: expected a cache_dir error, got {other:?}"),
+        }
+    }
+    cleanup(&out);
+}
+
+/// The stages end to end on the sample bags: the dataset holds its rows once (the parts are in
+/// `OUT.cache`), an old `.parts` folder is adopted on the next run (every bag still skipped),
+/// and `prune` drops the part of a bag no longer in the inputs and a part of an old config
+/// while keeping the current ones; a re-run after it still skips. The canon stage likewise.
+#[test]
+fn stage_runs_keep_parts_in_the_cache_and_prune_them() {
+    use crate::support::{repo, temp_dir};
+    use canopy::canon::stage::{CanonOptions, canonicalize_dataset};
+    use canopy::ingest::{BagStatus, IngestOptions, NoProgress, discover_inputs, run_ingest};
+    let root = temp_dir("dataset", "stage-cache");
+    let mut pipeline = canopy::config::Pipeline::load(&repo("pipelines/sample.toml")).unwrap();
+    pipeline.ingest.color_topic = None;
+    let bags = discover_inputs(&[repo("data_samples/bags")]).unwrap();
+    assert_eq!(bags.len(), 4);
+    let clouds = root.join("clouds");
+    let cache_dir = root.join("clouds.cache");
+    let opts = IngestOptions {
+        jobs: 2,
+        ..IngestOptions::default()
+    };
+    let first = run_ingest(&bags, &pipeline, &clouds, &opts, &NoProgress).unwrap();
+    assert_eq!((first.failed(), first.episodes), (0, 4));
+    assert_eq!(first.cache_dir, cache_dir);
+    assert_only_dataset_files(&clouds, first.frames);
+    let parts = || -> Vec<String> {
+        let mut v: Vec<String> = std::fs::read_dir(cache_dir.join(PARTS_DIR))
+            .unwrap()
+            .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+            .collect();
+        v.sort();
+        v
+    };
+    assert_eq!(parts().len(), 4);
+
+    // The old layout, then a re-run: adopted, and every bag is still unchanged.
+    std::fs::rename(cache_dir.join(PARTS_DIR), clouds.join(LEGACY_PARTS_DIR)).unwrap();
+    std::fs::remove_dir_all(&cache_dir).unwrap();
+    let again = run_ingest(&bags, &pipeline, &clouds, &opts, &NoProgress).unwrap();
+    assert!(
+        again
+            .outcomes
+            .iter()
+            .all(|o| matches!(o.status, BagStatus::Skipped)),
+        "{:?}",
+        again.outcomes
+    );
+    assert!(!clouds.join(LEGACY_PARTS_DIR).exists());
+    assert_eq!(parts().len(), 4);
+
+    // The canonical dataset of all four episodes.
+    let canonical = root.join("canonical");
+    let canon = |prune: bool| {
+        canonicalize_dataset(
+            &clouds,
+            &canonical,
+            &pipeline.canon,
+            &pipeline.resolved_toml(),
+            &CanonOptions {
+                prune,
+                ..CanonOptions::default()
+            },
+            &mut |_| {},
+        )
+        .unwrap()
+    };
+    let c1 = canon(false);
+    assert_eq!((c1.computed, c1.skipped), (4, 0));
+    assert_eq!(c1.cache_dir, root.join("canonical.cache"));
+    assert_only_dataset_files(&canonical, c1.frames);
+
+    // A part of an old ingest config (same bag, other config hash) and a bag dropped from the
+    // inputs: prune removes both parts and keeps the three current ones.
+    let current = parts();
+    let old_config = format!("{}-{}.parquet", &current[0][..16], "0123456789abcdef");
+    std::fs::copy(
+        cache_dir.join(PARTS_DIR).join(&current[0]),
+        cache_dir.join(PARTS_DIR).join(&old_config),
+    )
+    .unwrap();
+    std::fs::write(
+        cache_dir.join(PARTS_DIR).join(".x.parquet.1-0.tmp"),
+        b"half",
+    )
+    .unwrap();
+    let kept_bags = &bags[..3];
+    let pruning = IngestOptions {
+        prune: true,
+        ..opts.clone()
+    };
+    let p = run_ingest(kept_bags, &pipeline, &clouds, &pruning, &NoProgress).unwrap();
+    let pruned = p.pruned.unwrap();
+    assert_eq!(
+        (pruned.removed, pruned.kept, pruned.removed_temp),
+        (2, 3, 1)
+    );
+    assert_eq!(p.episodes, 3);
+    let left = parts();
+    assert_eq!(left.len(), 3);
+    assert!(!left.contains(&old_config));
+    let dropped = SourceInfo::from_path(&bags[3]).unwrap();
+    assert!(left.iter().all(|n| !n.starts_with(&dropped.sha256[..16])));
+    // Current parts are still used: a re-run skips all three.
+    let again = run_ingest(kept_bags, &pipeline, &clouds, &pruning, &NoProgress).unwrap();
+    assert!(
+        again
+            .outcomes
+            .iter()
+            .all(|o| matches!(o.status, BagStatus::Skipped))
+    );
+    assert_eq!(again.pruned.unwrap().removed, 0);
+    // prune with a shard would drop the other shards' parts: refused.
+    let sharded = IngestOptions {
+        shard: Some((0, 2)),
+        ..pruning.clone()
+    };
+    assert!(run_ingest(kept_bags, &pipeline, &clouds, &sharded, &NoProgress).is_err());
+
+    // Canon: the dropped episode's part goes, the three others are reused.
+    let c2 = canon(true);
+    assert_eq!((c2.computed, c2.skipped, c2.episodes), (0, 3, 3));
+    let cp = c2.pruned.unwrap();
+    assert_eq!((cp.removed, cp.kept), (1, 3));
+    assert_only_dataset_files(&canonical, c2.frames);
+    std::fs::remove_dir_all(&root).unwrap();
 }

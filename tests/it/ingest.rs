@@ -140,7 +140,7 @@ fn sample_bags_convert_and_match_the_script() {
     assert_eq!(bags.len(), 4, "{bags:?}");
     let opts = IngestOptions {
         jobs: 2,
-        shard: None,
+        ..IngestOptions::default()
     };
     let summary = run_ingest(&bags, &pipeline, &out, &opts, &NoProgress).unwrap();
     assert_eq!(summary.failed(), 0, "{:?}", summary.outcomes);
@@ -250,7 +250,7 @@ fn a_broken_bag_fails_alone() {
         &out,
         &IngestOptions {
             jobs: 2,
-            shard: None,
+            ..IngestOptions::default()
         },
         &NoProgress,
     )

@@ -1052,3 +1052,63 @@ fn f32_values<'a>(b: &'a RecordBatch, name: &str, dims: &[usize]) -> &'a [f32] {
     flat_values::<arrow::datatypes::Float32Type>(column(b, name, "t").unwrap(), name, dims, "t")
         .unwrap()
 }
+
+/// A dataset whose episodes table spans several `meta/episodes` files (and its data several
+/// data files): the summary, the `episodes` SQL table and its join with `frames` see every
+/// episode and frame, and the binary lists the files.
+#[test]
+fn every_episodes_file_is_read() {
+    use canopy::dataset::{ActionKind, FinalizeOptions, IngestShape, Provenance};
+    let dir = temp_dir("inspect", "split");
+    let out = dir.join("ds");
+    let mut rng = ChaCha8Rng::seed_from_u64(77);
+    let shape = IngestShape {
+        n_points: 24,
+        colors: true,
+        action: ActionKind::Absolute,
+    };
+    let eps: Vec<_> = (0..7)
+        .map(|i| crate::dataset::episode(&mut rng, &shape, 4 + i, &format!("s/{i}"), "t"))
+        .collect();
+    let prov = Provenance::new("ingest", "[ingest]\n# split\n".to_string());
+    let mut opts = FinalizeOptions::new(prov, 10.0);
+    // About two episodes rows a file.
+    opts.file_size_limit_bytes = Some(6000);
+    crate::dataset::build_with(&out, &shape, &eps, opts);
+    let ds = Dataset::open(&out).unwrap();
+    let n_files = ds.episodes_files().len();
+    assert!(n_files >= 3, "{:?}", ds.episodes_files());
+    let frames: u64 = eps.iter().map(|e| e.frames.len() as u64).sum();
+    let s = summarize(&ds).unwrap();
+    assert_eq!((s.episodes, s.frames), (7, frames));
+    assert_eq!(s.episode_list.len(), 7);
+    assert_eq!(s.episodes_files.len(), n_files);
+    assert_eq!(
+        s.episodes_files[1],
+        "meta/episodes/chunk-000/file-001.parquet"
+    );
+    assert!(s.data_files.len() >= 2);
+    let rows = sql_rows(
+        &ds,
+        "SELECT COUNT(*) AS n, SUM(length) AS frames, MAX(episode_index) AS last FROM episodes",
+    );
+    assert_eq!(rows[0]["n"].as_u64(), Some(7));
+    assert_eq!(rows[0]["frames"].as_u64(), Some(frames));
+    assert_eq!(rows[0]["last"].as_u64(), Some(6));
+    let joined = sql_rows(
+        &ds,
+        "SELECT COUNT(*) AS n FROM frames JOIN episodes \
+         ON frames.episode_index = episodes.episode_index",
+    );
+    assert_eq!(joined[0]["n"].as_u64(), Some(frames));
+    let text = s.to_string();
+    assert!(
+        text.contains(&format!("Episodes table:    {n_files} files\n")),
+        "{text}"
+    );
+    let exe = env!("CARGO_BIN_EXE_canopy-inspect");
+    let r = std::process::Command::new(exe).arg(&out).output().unwrap();
+    assert!(r.status.success(), "{}", String::from_utf8_lossy(&r.stderr));
+    assert_eq!(String::from_utf8(r.stdout).unwrap(), text);
+    std::fs::remove_dir_all(&dir).unwrap();
+}

@@ -25,7 +25,7 @@ pub fn ingest(
     let bags = discover_inputs(inputs).unwrap();
     let opts = IngestOptions {
         jobs: 2,
-        shard: None,
+        ..IngestOptions::default()
     };
     let s = run_ingest(&bags, pipeline, out, &opts, &NoProgress).unwrap();
     assert_eq!(s.failed(), 0, "{:?}", s.outcomes);

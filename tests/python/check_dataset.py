@@ -10,13 +10,20 @@ Checks, for every dataset directory:
     file (N and A read from info.json's feature shapes; observation.colors optional), with
     pyarrow, polars and duckdb each;
   * row counts and episode/frame numbering, zstd compression, canopy's key-value metadata,
-    and stats.json means/min/max against values recomputed with polars.
+    and stats.json means/min/max against values recomputed with polars;
+  * the episodes table is every meta/episodes/chunk-*/file-*.parquet (in order), each row naming
+    the file it is in;
+  * every episode's quantiles (stats/<column>/q01..q99 of the episodes table) equal numpy's
+    np.quantile (default `linear`) of that episode's values in data/, and stats.json's quantiles
+    are LeRobot's aggregate of them (minimum over episodes for q01 q10 q50, maximum for q90 q99);
+  * no Parquet file under the dataset directory is outside data/ and meta/ (the parts live in
+    the cache beside it), so duckdb's count over DATASET/data/**/*.parquet is the frame count.
 Exits 1 (printing every mismatch) if anything disagrees.
 
 CI (the Rust test writes two datasets, with and without colour, then this checks them):
     CANOPY_KEEP_DATASET=/tmp/canopy-ds cargo test --release --test it dataset::keep_datasets_for_python_checks
     python tests/python/check_dataset.py /tmp/canopy-ds/colors /tmp/canopy-ds/plain
- Needs pyarrow, polars, duckdb
+ Needs numpy, pyarrow, polars, duckdb
 (pandas optional: checks that pandas indexes tasks.parquet by `task`, as LeRobot reads it).
 """
 
@@ -30,6 +37,7 @@ import sys
 from pathlib import Path
 
 import duckdb
+import numpy as np
 import polars as pl
 import pyarrow as pa
 import pyarrow.dataset as pads
@@ -41,6 +49,8 @@ V3_KEYS = {
     "data_path", "video_path", "features",
 }
 KV_KEYS = [b"canopy.version", b"canopy.stage", b"canopy.config", b"canopy.config_hash", b"canopy.inputs"]
+QUANTILES = [("q01", 0.01), ("q10", 0.10), ("q50", 0.50), ("q90", 0.90), ("q99", 0.99)]
+STATS_KEYS = {"min", "max", "mean", "std", "count"} | {k for k, _ in QUANTILES}
 EPISODE_COLUMNS = [
     "episode_index", "tasks", "length", "data/chunk_index", "data/file_index",
     "dataset_from_index", "dataset_to_index", "meta/episodes/chunk_index",
@@ -134,6 +144,66 @@ def expected_columns(doc: dict, info: dict, c: Checker):
     return cols
 
 
+def episodes_files(root: Path) -> list[tuple[int, int, Path]]:
+    """(chunk, file, path) of every meta/episodes/chunk-N/file-M.parquet, in numeric order."""
+    out = []
+    for p in (root / "meta/episodes").glob("chunk-*/file-*.parquet"):
+        c = re.fullmatch(r"chunk-(\d+)", p.parent.name)
+        f = re.fullmatch(r"file-(\d+)\.parquet", p.name)
+        if c and f:
+            out.append((int(c.group(1)), int(f.group(1)), p))
+    return sorted(out)
+
+
+def values_by_dim(column: pa.ChunkedArray, sizes: list[int], rows: int) -> np.ndarray:
+    """A column as [rows, values per row per dimension, dimensions] (integers stay integers)."""
+    a = column.combine_chunks()
+    for _ in sizes:
+        a = a.flatten()
+    v = a.to_numpy(zero_copy_only=False)
+    last = sizes[-1] if sizes else 1
+    return v.reshape(rows, -1, last)
+
+
+def check_quantiles(c: "Checker", ep_table: pa.Table, ep: list[dict], table: pa.Table,
+                    cols, stats: dict) -> None:
+    """Per-episode quantiles against numpy, and stats.json's aggregate of them."""
+    table = table.sort_by("index")
+    F = table.num_rows
+    checked = 0
+    for n, leaf, sizes, _, _ in cols:
+        st = stats.get(n)
+        if st is None:
+            continue
+        c.eq(set(st), STATS_KEYS, f"stats.json {n} keys")
+        v = values_by_dim(table.column(n), sizes, F)
+        if v.dtype.kind == "f":
+            v = v.astype(np.float64)  # canopy interpolates in f64 (numpy would in float32)
+        per_episode = []
+        for row, e in enumerate(ep):
+            x = v[e["dataset_from_index"]:e["dataset_to_index"]].reshape(-1, v.shape[-1])
+            want = np.quantile(x, [q for _, q in QUANTILES], axis=0)  # [quantile, dim]
+            per_episode.append(want)
+            for k, (key, _) in enumerate(QUANTILES):
+                col = f"stats/{n}/{key}"
+                if not c.expect(col in ep_table.column_names, f"episodes table lacks {col}"):
+                    continue
+                got = np.asarray(ep_table.column(col)[row].as_py(), dtype=np.float64)
+                ok = got.shape == want[k].shape and np.allclose(got, want[k], rtol=1e-12, atol=1e-12)
+                c.expect(ok, f"episode {e['episode_index']} {col} = {got.tolist()}, "
+                             f"numpy says {want[k].tolist()}")
+                checked += 1
+        if not per_episode:
+            continue
+        stacked = np.stack(per_episode)  # [episode, quantile, dim]
+        for k, (key, q) in enumerate(QUANTILES):
+            want = stacked[:, k].min(axis=0) if q <= 0.5 else stacked[:, k].max(axis=0)
+            got = np.asarray(st.get(key, []), dtype=np.float64)
+            c.expect(got.shape == want.shape and np.allclose(got, want, rtol=1e-12, atol=1e-12),
+                     f"stats.json {n}.{key} = {got.tolist()}, aggregate of episodes {want.tolist()}")
+    c.expect(checked > 0, "no quantiles checked")
+
+
 def check(root: Path, doc: dict) -> list[str]:
     c = Checker(root)
     info = json.loads((root / "meta/info.json").read_text())
@@ -145,8 +215,22 @@ def check(root: Path, doc: dict) -> list[str]:
     cols = expected_columns(doc, info, c)
     names = [n for n, *_ in cols]
 
+    # ---- the dataset directory holds the dataset only --------------------------------------
+    stray = [str(p.relative_to(root)) for p in root.rglob("*.parquet")
+             if p.relative_to(root).parts[0] not in ("data", "meta")]
+    c.eq(stray, [], "parquet files outside data/ and meta/")
+
     # ---- pyarrow -------------------------------------------------------------------------
-    episodes = pq.read_table(root / "meta/episodes/chunk-000/file-000.parquet")
+    ep_files = episodes_files(root)
+    c.expect(bool(ep_files), "no meta/episodes/chunk-*/file-*.parquet")
+    parts = []
+    for ch, fi, p in ep_files:
+        t = pq.read_table(p)
+        here = list(zip(t.column("meta/episodes/chunk_index").to_pylist(),
+                        t.column("meta/episodes/file_index").to_pylist()))
+        c.eq(here, [(ch, fi)] * t.num_rows, f"{p}: meta/episodes/chunk_index, file_index")
+        parts.append(t)
+    episodes = pa.concat_tables(parts) if parts else pa.table({})
     for col in EPISODE_COLUMNS:
         c.expect(col in episodes.column_names, f"episodes table lacks {col}")
     ep = episodes.to_pylist()
@@ -201,6 +285,8 @@ def check(root: Path, doc: dict) -> list[str]:
         c.eq([r[2] for r in sl], list(range(e["length"])), f"episode {e['episode_index']}: frame_index")
         want_t = task_of.get(e["tasks"][0]) if e["tasks"] else None
         c.expect(all(r[3] == want_t for r in sl), f"episode {e['episode_index']}: task_index")
+    stats = json.loads((root / "meta/stats.json").read_text())
+    check_quantiles(c, episodes, ep, table, cols, stats)
 
     # ---- polars --------------------------------------------------------------------------
     df = pl.read_parquet(str(root / "data" / "**" / "*.parquet"))
@@ -210,7 +296,6 @@ def check(root: Path, doc: dict) -> list[str]:
         want = pl_type(l, s)
         c.expect(df.schema[n] == want, f"polars dtype of {n}: got {df.schema[n]}, want {want}")
     c.eq(df.null_count().sum_horizontal().item(), 0, "polars nulls")
-    stats = json.loads((root / "meta/stats.json").read_text())
     c.eq(sorted(stats), sorted(names), "stats.json features")
     for n, l, s, _, _ in cols:
         st = stats.get(n)
@@ -242,6 +327,9 @@ def check(root: Path, doc: dict) -> list[str]:
     con = duckdb.connect()
     glob = str(root / "data" / "*" / "*.parquet")
     c.eq(con.execute(f"SELECT count(*) FROM read_parquet('{glob}')").fetchone()[0], F, "duckdb rows")
+    # The query the README gives users.
+    every = str(root / "data" / "**" / "*.parquet")
+    c.eq(con.execute(f"SELECT count(*) FROM '{every}'").fetchone()[0], F, "duckdb rows of data/**/*.parquet")
     desc = con.execute(f"DESCRIBE SELECT * FROM read_parquet('{glob}')").fetchall()
     c.eq([d[0] for d in desc], names, "duckdb column names")
     for (name, leaf, sizes, _, _), d in zip(cols, desc):
@@ -259,8 +347,8 @@ def check(root: Path, doc: dict) -> list[str]:
             c.eq(lens, (sizes[1], sizes[1]), f"duckdb inner lengths of {name}")
     c.eq(con.execute(f"SELECT count(DISTINCT episode_index) FROM read_parquet('{glob}')").fetchone()[0], E,
          "duckdb episodes")
-    ep_path = str(root / "meta/episodes/chunk-000/file-000.parquet")
-    c.eq(con.execute(f"SELECT sum(length) FROM read_parquet('{ep_path}')").fetchone()[0], F,
+    ep_glob = str(root / "meta/episodes" / "*" / "*.parquet")
+    c.eq(con.execute(f"SELECT sum(length) FROM read_parquet('{ep_glob}')").fetchone()[0], F,
          "duckdb episodes table length")
     c.eq(con.execute(f"SELECT count(*) FROM read_parquet('{root / 'meta/tasks.parquet'}')").fetchone()[0], T,
          "duckdb tasks")
