@@ -27,7 +27,7 @@ fn run(inputs: &[PathBuf], out: &Path, progress: &dyn IngestProgress) -> IngestS
     let bags = discover_inputs(inputs).unwrap();
     let opts = IngestOptions {
         jobs: 2,
-        shard: None,
+        ..IngestOptions::default()
     };
     run_ingest(&bags, &sample_pipeline(), out, &opts, progress).unwrap()
 }
