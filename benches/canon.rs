@@ -22,11 +22,12 @@ use std::time::Instant;
 
 use canopy::canon::FrameEstimator;
 use canopy::canon::canonicalize::canonical_points_into;
-use canopy::canon::knn::{dist2, knn, knn_chunks, knn_chunks_general, knn_tree, knn_with_stats};
+use canopy::canon::knn::{knn, knn_chunks, knn_chunks_general, knn_tree, knn_with_stats};
 use canopy::canon::pca::PcaEstimator;
+use canopy::canon::vn::{Precision, VnFrameEstimator};
 use canopy::geometry::sample::{random_rotation, uniform};
-use canopy::geometry::{Mat3, Vec3, mat3_mul_vec, rz, vec3_add};
-use canopy::model::{Precision, VnEstimatorConfig, VnFrameEstimator};
+use canopy::geometry::{Mat3, Vec3, dist2, mat3_mul_vec, rz, vec3_add};
+use canopy::model::VnEstimatorConfig;
 use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
@@ -38,7 +39,7 @@ const ROUNDS: usize = 3;
 const VN_FRAMES: usize = 256;
 /// Clouds per size of the larger-cloud kNN rows.
 const SIZE_CLOUDS: usize = 40;
-/// Clouds per `vn` forward pass (`model::vn_estimator::DEFAULT_MAX_BATCH`).
+/// Clouds per `vn` forward pass (`canon::vn::DEFAULT_MAX_BATCH`).
 const VN_BATCH: usize = 4;
 
 type Error = Box<dyn std::error::Error>;

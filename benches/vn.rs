@@ -9,7 +9,8 @@ use std::time::Instant;
 
 use canopy::canon::FrameEstimator;
 use canopy::canon::knn::knn;
-use canopy::model::{Precision, VnEstimatorConfig, VnFrameEstimator};
+use canopy::canon::vn::{Precision, VnFrameEstimator};
+use canopy::model::VnEstimatorConfig;
 use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 

@@ -20,6 +20,8 @@
 //! variants and the decoders ([`apply_relative`], [`state_from_absolute`], [`state_from_vector`])
 //! are for tests, evaluation and inference.
 
+use serde::{Deserialize, Serialize};
+
 use crate::geometry::{
     GeometryError, Quat, Se3, axis_angle_from_matrix, mat3_mul, mat3_mul_vec, mat3_transpose,
     matrix_from_axis_angle, matrix_from_rot6d, rot6d_from_matrix, vec3_sub,
@@ -39,6 +41,43 @@ pub const ABSOLUTE_ACTION_NAMES: [&str; ABSOLUTE_ACTION_DIM] = [
 ];
 pub const RELATIVE_ACTION_NAMES: [&str; RELATIVE_ACTION_DIM] =
     ["dx", "dy", "dz", "rx", "ry", "rz", "gripper"];
+
+/// How `action` is encoded: the pipeline's `[ingest] control` (`"absolute"`, `"relative"`), the
+/// dataset's `action` column and the canon stage's mapping of it. The one definition of the
+/// action layout: every stage asks this type for the length and the names.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum ActionKind {
+    /// A_t = S_{t+1} (or the action topic's target): position 3, 6D rotation 6, gripper 1.
+    Absolute,
+    /// ΔA_t = A_t S_t^-1 (world frame, left-multiplied): translation 3, axis-angle 3, gripper 1.
+    Relative,
+}
+
+impl ActionKind {
+    /// Length of the action vector.
+    pub const fn dim(self) -> usize {
+        match self {
+            ActionKind::Absolute => ABSOLUTE_ACTION_DIM,
+            ActionKind::Relative => RELATIVE_ACTION_DIM,
+        }
+    }
+
+    /// Per-dimension names (the `names` of `action` in `meta/info.json`).
+    pub fn names(self) -> &'static [&'static str] {
+        match self {
+            ActionKind::Absolute => &ABSOLUTE_ACTION_NAMES,
+            ActionKind::Relative => &RELATIVE_ACTION_NAMES,
+        }
+    }
+
+    /// The kind whose vectors have length `dim` (the two lengths differ), `None` for others.
+    pub fn from_dim(dim: usize) -> Option<ActionKind> {
+        [ActionKind::Absolute, ActionKind::Relative]
+            .into_iter()
+            .find(|k| k.dim() == dim)
+    }
+}
 
 /// EE state of a frame: pose in the base frame, gripper width (m).
 #[derive(Debug, Clone, Copy, PartialEq)]

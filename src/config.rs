@@ -7,6 +7,9 @@
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
 
+use crate::action::ActionKind;
+use crate::cloud::PadPolicy;
+
 /// Why a pipeline file was rejected. Every variant names the file; value errors name the key.
 #[derive(Debug, thiserror::Error)]
 pub enum ConfigError {
@@ -67,16 +70,6 @@ fn default_output_dir() -> PathBuf {
     PathBuf::from("out")
 }
 
-/// How actions are formed (DESIGN.md "Actions").
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "lowercase")]
-pub enum Control {
-    /// A_t = S_{t+1}: position 3, 6D rotation 6, gripper 1.
-    Absolute,
-    /// ΔA_t = S_{t+1} S_t^-1 (world frame, left-multiplied): translation 3, axis-angle 3, gripper 1.
-    Relative,
-}
-
 /// Which clock a message is placed on.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
@@ -95,16 +88,6 @@ pub enum Extrinsics {
     Fixed,
     /// `base_frame <- CameraInfo.frame_id` looked up through `/tf_static` and `/tf`.
     Tf,
-}
-
-/// What to do with a frame that has fewer valid cropped points than `n_points`.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "lowercase")]
-pub enum TooFewPoints {
-    /// Drop the frame and count it.
-    Drop,
-    /// Repeat the FPS selection cyclically up to `n_points`.
-    Pad,
 }
 
 /// `camera_to_base`: p_base = R(rotation_xyzw) · p_cam + translation, p_cam in the depth
@@ -145,8 +128,9 @@ pub struct IngestConfig {
     /// Commanded target pose; unset: the next kept frame's state is the action.
     #[serde(default)]
     pub action_topic: Option<String>,
+    /// How actions are formed (DESIGN.md "Actions"): `"absolute"` or `"relative"`.
     #[serde(default = "default_control")]
-    pub control: Control,
+    pub control: ActionKind,
     /// Tick rate of the dataset (Hz); the paper uses 10.
     #[serde(default = "default_rate_hz")]
     pub rate_hz: f64,
@@ -183,8 +167,10 @@ pub struct IngestConfig {
     /// Index (into the cropped, row-major list) of the first FPS pick.
     #[serde(default)]
     pub fps_start: usize,
+    /// A frame with fewer valid cropped points than `n_points`: `"drop"` it (counted) or
+    /// `"pad"` the FPS selection cyclically.
     #[serde(default = "default_too_few_points")]
-    pub too_few_points: TooFewPoints,
+    pub too_few_points: PadPolicy,
     /// Accept a CameraInfo with non-zero distortion and deproject with the pinhole model anyway
     /// (only when D is known to be negligible; default: such a bag is an error).
     #[serde(default)]
@@ -197,8 +183,8 @@ pub struct IngestConfig {
 fn default_robot_type() -> String {
     "unknown".into()
 }
-fn default_control() -> Control {
-    Control::Absolute
+fn default_control() -> ActionKind {
+    ActionKind::Absolute
 }
 fn default_rate_hz() -> f64 {
     10.0
@@ -230,8 +216,8 @@ fn default_base_frame() -> String {
 fn default_n_points() -> usize {
     1024
 }
-fn default_too_few_points() -> TooFewPoints {
-    TooFewPoints::Drop
+fn default_too_few_points() -> PadPolicy {
+    PadPolicy::Drop
 }
 
 /// Rotation estimator of the canonical frame (DESIGN.md "Canonicalization").

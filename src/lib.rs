@@ -3,15 +3,18 @@
 //!
 //! Data flows one way: bag -> msg -> sync -> cloud -> canon -> dataset -> train -> eval.
 //! `geometry` serves everyone and imports nothing of ours; `bag`/`msg` know nothing of clouds;
-//! `dataset` knows nothing of burn. Library code never prints.
+//! `dataset` knows nothing of burn; `model` is tensors in, tensors out. `cli` is the binaries'
+//! side (progress bars, summaries as text); the rest of the library never prints.
 
 pub mod action;
 pub mod bag;
 pub mod canon;
+pub mod cli;
 pub mod cloud;
 pub mod config;
 pub mod dataset;
 pub mod geometry;
+pub mod hex;
 pub mod ingest;
 pub mod inspect;
 pub mod model;

@@ -1,12 +1,10 @@
 //! `canopy-canon --pipeline P.toml [-o OUT] [DATASET...]`: clouds dataset(s) -> canonical dataset.
 
-#[path = "../cli/mod.rs"]
-mod cli;
-
 use std::path::PathBuf;
 use std::process::ExitCode;
 
 use anyhow::Context;
+use canopy::cli::{self, Stage};
 use clap::Parser;
 
 #[derive(Parser)]
@@ -44,18 +42,18 @@ fn real_main() -> anyhow::Result<()> {
     let pipeline = canopy::config::Pipeline::load(&args.pipeline)
         .with_context(|| format!("loading {}", args.pipeline.display()))?;
     let inputs = if args.inputs.is_empty() {
-        vec![cli::stages::stage_dir(&pipeline, "ingest")]
+        vec![Stage::Ingest.dir(&pipeline)]
     } else {
         args.inputs
     };
-    let out = args
-        .out
-        .unwrap_or_else(|| cli::stages::stage_dir(&pipeline, "canon"));
-    cli::canon::run(&cli::canon::CanonArgs {
+    let out = args.out.unwrap_or_else(|| Stage::Canon.dir(&pipeline));
+    let summary = cli::canon::run(&cli::canon::CanonArgs {
         pipeline_text: pipeline.resolved_toml(),
         pipeline,
         inputs,
-        out,
+        out: out.clone(),
         quiet: args.quiet,
-    })
+    })?;
+    print!("{}", cli::canon::report(&summary, &out));
+    Ok(())
 }

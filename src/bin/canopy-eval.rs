@@ -1,8 +1,6 @@
 //! `canopy-eval`: not built yet (see the README's stage list).
 
-#[path = "../cli/mod.rs"]
-mod cli;
-
 fn main() -> std::process::ExitCode {
-    cli::stages::not_implemented_main("eval")
+    eprintln!("{}", canopy::cli::Stage::Eval.not_implemented_line());
+    std::process::ExitCode::from(2)
 }

@@ -1,12 +1,10 @@
 //! `canopy-ingest --pipeline P.toml -o OUT [INPUT...]`: ROS 2 RGB-D bags -> clouds dataset.
 
-#[path = "../cli/mod.rs"]
-mod cli;
-
 use std::path::PathBuf;
 use std::process::ExitCode;
 
 use anyhow::Context;
+use canopy::cli::{self, Stage};
 use clap::Parser;
 
 #[derive(Parser)]
@@ -55,20 +53,20 @@ fn real_main() -> anyhow::Result<bool> {
     } else {
         args.inputs
     };
-    let out = args
-        .out
-        .unwrap_or_else(|| cli::stages::stage_dir(&pipeline, "ingest"));
+    let out = args.out.unwrap_or_else(|| Stage::Ingest.dir(&pipeline));
     let shard = args
         .shard
         .as_deref()
         .map(cli::ingest::parse_shard)
         .transpose()?;
-    cli::ingest::run(&cli::ingest::IngestArgs {
+    let summary = cli::ingest::run(&cli::ingest::IngestArgs {
         pipeline,
         inputs,
-        out,
+        out: out.clone(),
         jobs: args.jobs.unwrap_or_else(cli::stages::default_jobs),
         shard,
         quiet: args.quiet,
-    })
+    })?;
+    print!("{}", cli::ingest::report(&summary, &out));
+    Ok(summary.failed() == 0)
 }

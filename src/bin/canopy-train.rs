@@ -1,8 +1,6 @@
 //! `canopy-train`: not built yet (see the README's stage list).
 
-#[path = "../cli/mod.rs"]
-mod cli;
-
 fn main() -> std::process::ExitCode {
-    cli::stages::not_implemented_main("train")
+    eprintln!("{}", canopy::cli::Stage::Train.not_implemented_line());
+    std::process::ExitCode::from(2)
 }

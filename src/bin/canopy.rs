@@ -1,12 +1,11 @@
 //! `canopy run PIPELINE.toml`: runs ingest -> canon -> train -> eval in order.
 
-#[path = "../cli/mod.rs"]
-mod cli;
-
 use std::path::PathBuf;
 use std::process::ExitCode;
 
 use anyhow::Context;
+use canopy::cli::stages::run_stage;
+use canopy::cli::{Outcome, Stage};
 use clap::{Parser, Subcommand};
 
 #[derive(Parser)]
@@ -48,16 +47,22 @@ fn real_main() -> anyhow::Result<ExitCode> {
         Command::Run { pipeline, quiet } => {
             let config = canopy::config::Pipeline::load(&pipeline)
                 .with_context(|| format!("loading {}", pipeline.display()))?;
-            let mut failed = Vec::new();
-            for stage in cli::stages::ORDER {
-                match cli::stages::run_stage(stage, &config, quiet) {
-                    Ok(cli::stages::Outcome::Done) => {}
-                    Ok(cli::stages::Outcome::NotImplemented) => {
-                        println!("{}", cli::stages::not_implemented_line(stage));
+            let mut failed: Vec<&str> = Vec::new();
+            for stage in Stage::ORDER {
+                match run_stage(stage, &config, quiet) {
+                    Ok(Outcome::Done { report, complete }) => {
+                        print!("{report}");
+                        if !complete {
+                            eprintln!("{stage}: error: some inputs failed to convert");
+                            failed.push(stage.name());
+                        }
+                    }
+                    Ok(Outcome::NotImplemented) => {
+                        println!("{}", stage.not_implemented_line());
                     }
                     Err(e) => {
-                        eprintln!("{stage}: error: {e:#}");
-                        failed.push(stage);
+                        eprintln!("{stage}: error: {:#}", anyhow::Error::from(e));
+                        failed.push(stage.name());
                     }
                 }
             }

@@ -22,13 +22,11 @@
 //!   at exactly pi the same in both frames.)
 
 use super::estimator::CanonicalFrame;
-use crate::dataset::ActionKind;
+use crate::action::{ActionKind, STATE_DIM};
 use crate::geometry::{
     GeometryError, Mat3, Quat, Se3, Vec3, gram_schmidt_columns, mat3_mul_vec, mat3_transpose,
     matrix_from_axis_angle, matrix_from_rot6d, rot6d_from_matrix, vec3_add, vec3_sub,
 };
-
-pub use crate::dataset::schema::STATE_DIM;
 
 /// Why a state or action could not be mapped.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]

@@ -6,8 +6,9 @@ use std::sync::Arc;
 
 use arrow::datatypes::{DataType, Field, Schema, SchemaRef};
 
+use crate::action::{ActionKind, STATE_DIM};
 use crate::dataset::DatasetError;
-use crate::dataset::schema::{STATE_DIM, fixed_list, state_names};
+use crate::dataset::schema::{fixed_list, owned_names, state_names};
 
 pub const COL_ROTATION: &str = "canonical.rotation";
 pub const COL_TRANSLATION: &str = "canonical.translation";
@@ -77,9 +78,9 @@ pub fn canonical_schema(
     Ok(Arc::new(Schema::new(fields)))
 }
 
-/// `info.json` names of the canon columns (`action_names`: those of the input's action).
-pub fn canon_feature_names(action_names: Vec<String>) -> BTreeMap<String, Vec<String>> {
-    let s = |v: &[&str]| v.iter().map(|x| x.to_string()).collect::<Vec<_>>();
+/// `info.json` names of the canon columns for an input whose actions are of kind `action`.
+pub fn canon_feature_names(action: ActionKind) -> BTreeMap<String, Vec<String>> {
+    let s = owned_names;
     BTreeMap::from([
         (
             COL_ROTATION.to_string(),
@@ -90,7 +91,7 @@ pub fn canon_feature_names(action_names: Vec<String>) -> BTreeMap<String, Vec<St
         (COL_TRANSLATION.to_string(), s(&["x", "y", "z"])),
         (COL_CANONICAL_POINTS.to_string(), s(&["points", "xyz"])),
         (COL_CANONICAL_STATE.to_string(), state_names()),
-        (COL_CANONICAL_ACTION.to_string(), action_names),
+        (COL_CANONICAL_ACTION.to_string(), s(action.names())),
         (COL_NEIGHBORS.to_string(), s(&["points", "neighbors"])),
     ])
 }

@@ -4,11 +4,11 @@
 //! Rows are split into contiguous ranges over worker threads and joined in order, so the
 //! result does not depend on the thread count.
 
-use super::canonicalize::{STATE_DIM, canonical_action, canonical_points_into, canonical_state};
+use super::canonicalize::{canonical_action, canonical_points_into, canonical_state};
 use super::error::CanonError;
 use super::estimator::{CanonicalFrame, FrameEstimator};
 use super::knn::knn;
-use crate::dataset::ActionKind;
+use crate::action::{ActionKind, STATE_DIM};
 
 /// What the rows of an episode hold (flat, row-major, as the Parquet columns' leaves).
 #[derive(Debug, Clone, Copy)]

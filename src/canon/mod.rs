@@ -3,8 +3,10 @@
 //!
 //! - [`estimator`]: the [`FrameEstimator`] trait, T = (R, mean) mapping canonical -> base.
 //!   Estimators: [`none`] (identity), [`translation`] (mean only), [`pca`] (principal axes with
-//!   third-moment signs), [`planar`] (SO(2): the Rz wrapper and the planar PCA); `vn` lives in
-//!   its own module. [`select::estimator_for`] picks one from `[canon]`.
+//!   third-moment signs), [`planar`] (SO(2): the Rz wrapper and the planar PCA), [`vn`] (the
+//!   Vector Neuron network of `model::vn_net` on clouds and their kNN). Each describes every
+//!   setting it reads ([`FrameEstimator::describe`]), which keys the stage's parts.
+//!   [`select::estimator_for`] picks one from `[canon]`.
 //! - [`canonicalize`]: canonical points, state and action of a frame, and the inverse maps.
 //! - [`knn`]: exact, deterministic kNN of a cloud (per-query SIMD passes; kiddo for large clouds).
 //! - [`stage`]: the canon stage, a clouds dataset -> a canonical dataset ([`columns`]).
@@ -25,10 +27,10 @@ pub mod planar;
 pub mod select;
 pub mod stage;
 pub mod translation;
-// pub mod vn;
+pub mod vn;
 
 pub use error::CanonError;
-pub use estimator::{CanonicalFrame, EstimateError, FrameEstimator, flags};
+pub use estimator::{CanonicalFrame, Description, EstimateError, FrameEstimator, Setting, flags};
 pub use select::{estimator_for, in_group};
 pub use stage::{
     CanonEvent, CanonOptions, CanonSummary, canonicalize_dataset, canonicalize_datasets,

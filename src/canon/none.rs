@@ -1,6 +1,6 @@
 //! `none`: the identity frame (the DP3 baseline: points, state and action stay in the base frame).
 
-use super::estimator::{CanonicalFrame, EstimateError, FrameEstimator};
+use super::estimator::{CanonicalFrame, Description, EstimateError, FrameEstimator};
 use super::moments::mean;
 use crate::geometry::identity;
 
@@ -12,6 +12,10 @@ pub struct NoneEstimator;
 impl FrameEstimator for NoneEstimator {
     fn name(&self) -> &str {
         "none"
+    }
+
+    fn describe(&self) -> Description {
+        Description::new(self.name())
     }
 
     fn estimate_one(&self, cloud: &[[f32; 3]]) -> Result<CanonicalFrame, EstimateError> {

@@ -16,7 +16,7 @@
 //! no axes at all: every point equal).
 
 use super::eigen::sym_eigen3;
-use super::estimator::{CanonicalFrame, EstimateError, FrameEstimator, flags};
+use super::estimator::{CanonicalFrame, Description, EstimateError, FrameEstimator, flags};
 use super::moments::{mean, scatter, third_moments};
 use crate::geometry::{Mat3, Vec3, gram_schmidt_columns, identity, vec3_scale};
 
@@ -139,6 +139,12 @@ impl PcaEstimator {
 impl FrameEstimator for PcaEstimator {
     fn name(&self) -> &str {
         "pca"
+    }
+
+    fn describe(&self) -> Description {
+        Description::new(self.name())
+            .with("min_relative_gap", self.min_relative_gap)
+            .with("min_skewness", self.min_skewness)
     }
 
     fn estimate_one(&self, cloud: &[[f32; 3]]) -> Result<CanonicalFrame, EstimateError> {

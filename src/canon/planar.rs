@@ -18,7 +18,7 @@
 //! relative gap (l1 - l2) / l1 of the 2x2 scatter or the standardized third moment below the
 //! same thresholds as the 3D PCA.
 
-use super::estimator::{CanonicalFrame, EstimateError, FrameEstimator, flags};
+use super::estimator::{CanonicalFrame, Description, EstimateError, FrameEstimator, flags};
 use super::moments::mean;
 use super::pca::{DEFAULT_MIN_RELATIVE_GAP, DEFAULT_MIN_SKEWNESS, standardized};
 use crate::geometry::{rz, yaw_of};
@@ -64,6 +64,12 @@ impl So2 {
 impl FrameEstimator for So2 {
     fn name(&self) -> &str {
         &self.name
+    }
+
+    fn describe(&self) -> Description {
+        Description::new(self.name())
+            .with("min_horizontal", self.min_horizontal)
+            .wrapping(self.inner.describe())
     }
 
     fn estimate(&self, clouds: &[&[[f32; 3]]]) -> Result<Vec<CanonicalFrame>, EstimateError> {
@@ -173,6 +179,12 @@ impl PlanarPcaEstimator {
 impl FrameEstimator for PlanarPcaEstimator {
     fn name(&self) -> &str {
         "pca-xy"
+    }
+
+    fn describe(&self) -> Description {
+        Description::new(self.name())
+            .with("min_relative_gap", self.min_relative_gap)
+            .with("min_skewness", self.min_skewness)
     }
 
     fn estimate_one(&self, cloud: &[[f32; 3]]) -> Result<CanonicalFrame, EstimateError> {

@@ -11,7 +11,7 @@ use crate::config::{CanonConfig, Estimator, Group};
 /// Why `estimator_for` does not make `vn`: it needs weights, which the caller loads
 /// (`canopy-canon` from `[canon] vn_checkpoint`, or the seeded init from `vn_seed`) and passes
 /// as `CanonOptions::estimator` with their hash.
-pub const VN_NEEDS_WEIGHTS: &str = "vn: the estimator needs its weights; build it with model::VnFrameEstimator (canopy-canon does, from [canon] vn_checkpoint or vn_seed) and pass it in CanonOptions::estimator";
+pub const VN_NEEDS_WEIGHTS: &str = "vn: the estimator needs its weights; build it with canon::vn::VnFrameEstimator (canopy-canon does, from [canon] vn_checkpoint or vn_seed) and pass it in CanonOptions::estimator";
 
 /// The estimator the config names. `none` and `translation` have no rotation, so the group does
 /// not change them; `pca` in `so2` is the planar PCA (see [`super::planar`]); `vn` is built by

@@ -3,12 +3,15 @@
 //! Every input episode (one bag) becomes one part holding its ingest columns plus the canon
 //! columns ([`super::columns`], `schemas/canonical.json`). A part is named by the episode's source
 //! SHA-256 and the *canon config hash*: the SHA-256 of [`canon_descriptor`], a TOML text holding
-//! what determines the canonical rows: the `[canon]` section, the resolved estimator and its
-//! thresholds, the weights' SHA-256, and the input dataset's config hash (so a changed ingest
-//! config or checkpoint recomputes, an edit of `[train]` does not). That text is the
-//! provenance `canopy.config` of every file and `meta/canopy.json`; `meta/canon.json` adds the
-//! pipeline text as given, the inputs and the flag counts. Parts already on disk are skipped;
-//! then `finalize` numbers the episodes by source path and writes the dataset.
+//! what determines the canonical rows: the estimator actually used, as it describes itself
+//! ([`FrameEstimator::describe`]: its name and every setting it reads, thresholds, weights'
+//! SHA-256, architecture, precision), the kNN's q, the canon format and the input dataset's
+//! config hash. So a changed threshold, checkpoint, ingest config or q recomputes, while an edit
+//! of `[train]` or of a setting the estimator does not read (`vn_seed` under `pca`) does not.
+//! That text is the provenance `canopy.config` of every file and `meta/canopy.json`;
+//! `meta/canon.json` adds the pipeline text as given, the inputs and the flag counts. Parts
+//! already on disk are skipped; then `finalize` numbers the episodes by source path and writes
+//! the dataset.
 
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
@@ -21,32 +24,29 @@ use serde::Serialize;
 use super::columns::{COL_FLAGS, canon_feature_names, canonical_schema, is_canon_column};
 use super::episode::{EpisodeInput, EpisodeOptions, canonicalize_episode};
 use super::error::CanonError;
-use super::estimator::{FrameEstimator, flags};
-use super::pca::{DEFAULT_MIN_RELATIVE_GAP, DEFAULT_MIN_SKEWNESS};
-use super::planar::DEFAULT_MIN_HORIZONTAL;
+use super::estimator::{Description, FrameEstimator, flags};
 use super::select::estimator_for;
+use crate::action::{ActionKind, STATE_DIM};
 use crate::config::{CanonConfig, Group};
 use crate::dataset::atomic::write_atomic;
 use crate::dataset::frames::{column, flat_values, nested};
-use crate::dataset::schema::{COL_ACTION, COL_POINTS, COL_STATE, STATE_DIM};
+use crate::dataset::layout::CANON_META_PATH;
+use crate::dataset::schema::{COL_ACTION, COL_POINTS, COL_STATE};
 use crate::dataset::{
-    ActionKind, Dataset, DatasetError, FinalizeOptions, FinalizeSummary, PartKey, PartSelection,
-    Provenance, SourceInfo, finalize, part_exists, write_part,
+    Dataset, DatasetError, FinalizeOptions, FinalizeSummary, PartKey, PartSelection, Provenance,
+    SourceInfo, finalize, part_exists, write_part,
 };
 
 /// The stage name written into every file's metadata.
 pub const STAGE: &str = "canon";
-/// `meta/canon.json`, relative to the dataset root.
-pub const CANON_META_PATH: &str = "meta/canon.json";
 /// Version of the canon outputs' definition (bumped when the computation changes).
 pub const CANON_FORMAT: u32 = 1;
 
 /// Options besides the config.
 pub struct CanonOptions<'a> {
     /// An estimator built by the caller (e.g. `vn` with its weights); `None`: [`estimator_for`].
+    /// Its [`FrameEstimator::describe`] keys the parts (the weights' hash included).
     pub estimator: Option<&'a dyn FrameEstimator>,
-    /// SHA-256 of the estimator's weights (hashed into the config hash); `None` for none.
-    pub weights_sha256: Option<String>,
     /// Clouds per estimator call.
     pub batch_frames: usize,
     /// Worker threads per episode.
@@ -57,7 +57,6 @@ impl Default for CanonOptions<'_> {
     fn default() -> Self {
         CanonOptions {
             estimator: None,
-            weights_sha256: None,
             batch_frames: 256,
             threads: std::thread::available_parallelism().map_or(1, |n| n.get()),
         }
@@ -108,41 +107,29 @@ struct Input {
     action: ActionKind,
 }
 
+/// Everything the canonical rows of an input episode depend on (besides its rows).
 #[derive(Serialize)]
 struct Descriptor<'a> {
-    canon: &'a CanonConfig,
-    resolved: Resolved<'a>,
-}
-
-#[derive(Serialize)]
-struct Resolved<'a> {
     canon_format: u32,
-    estimator: &'a str,
-    weights_sha256: &'a str,
     input_config_hash: &'a str,
-    pca_min_relative_gap: f64,
-    pca_min_skewness: f64,
-    so2_min_horizontal: f64,
+    /// Neighbours per point (`[canon] knn`).
+    knn: usize,
+    estimator: &'a Description,
 }
 
-/// The canon config text: what determines the canonical rows of an input episode.
+/// The canon config text: what determines the canonical rows of an input episode, i.e. the
+/// estimator as it describes itself, q, the canon format and the input's config hash. Settings
+/// of `[canon]` that the estimator does not read (`vn_seed` under `pca`) are not in it.
 pub fn canon_descriptor(
-    cfg: &CanonConfig,
-    estimator: &str,
-    weights_sha256: Option<&str>,
+    estimator: &Description,
+    knn: usize,
     input_config_hash: &str,
 ) -> Result<String, CanonError> {
     let d = Descriptor {
-        canon: cfg,
-        resolved: Resolved {
-            canon_format: CANON_FORMAT,
-            estimator,
-            weights_sha256: weights_sha256.unwrap_or(""),
-            input_config_hash,
-            pca_min_relative_gap: DEFAULT_MIN_RELATIVE_GAP,
-            pca_min_skewness: DEFAULT_MIN_SKEWNESS,
-            so2_min_horizontal: DEFAULT_MIN_HORIZONTAL,
-        },
+        canon_format: CANON_FORMAT,
+        input_config_hash,
+        knn,
+        estimator,
     };
     let body = toml::to_string(&d).map_err(|e| CanonError::Estimator {
         key: "canon",
@@ -221,11 +208,17 @@ fn open_input(path: &Path) -> Result<Input, CanonError> {
         ));
     }
     let n_points = list_len(&schema, COL_POINTS, path)?;
-    let action = match list_len(&schema, COL_ACTION, path)? {
-        10 => ActionKind::Absolute,
-        7 => ActionKind::Relative,
-        a => return Err(input_err(path, format!("action length {a} (10 or 7)"))),
-    };
+    let a = list_len(&schema, COL_ACTION, path)?;
+    let action = ActionKind::from_dim(a).ok_or_else(|| {
+        input_err(
+            path,
+            format!(
+                "action length {a} ({} absolute or {} relative)",
+                ActionKind::Absolute.dim(),
+                ActionKind::Relative.dim()
+            ),
+        )
+    })?;
     if list_len(&schema, COL_STATE, path)? != STATE_DIM {
         return Err(input_err(path, format!("state length is not {STATE_DIM}")));
     }
@@ -260,16 +253,86 @@ pub fn canonicalize_datasets(
     opts: &CanonOptions<'_>,
     progress: &mut dyn FnMut(CanonEvent<'_>),
 ) -> Result<CanonSummary, CanonError> {
-    let first_path = inputs
+    let datasets = open_inputs(inputs, out)?;
+    let first = datasets
         .first()
         .ok_or_else(|| input_err(out, "no input datasets"))?;
+    check_knn(cfg.knn, first.n_points)?;
+
+    let built;
+    let estimator: &dyn FrameEstimator = match opts.estimator {
+        Some(e) => e,
+        None => {
+            built = estimator_for(cfg)?;
+            built.as_ref()
+        }
+    };
+    let description = estimator.describe();
+    let descriptor = canon_descriptor(&description, cfg.knn, &first.config_hash)?;
+    let prov = Provenance::new(STAGE, descriptor);
+    let config_hash = prov.config_hash();
+
+    let total_frames: u64 = datasets.iter().map(|d| d.ds.info().total_frames).sum();
+    let total_episodes: usize = datasets.iter().map(|d| d.ds.episodes().len()).sum();
+    progress(CanonEvent::Planned {
+        episodes: total_episodes,
+        frames: total_frames,
+    });
+    let ep_opts = EpisodeOptions {
+        knn: cfg.knn,
+        batch_frames: opts.batch_frames.max(1),
+        threads: opts.threads.max(1),
+    };
+    let parts = canon_parts(estimator, &datasets, out, &prov, &ep_opts, progress)?;
+
+    progress(CanonEvent::Finalizing);
+    let fin = finalize(out, &finalize_options(first, &prov, parts.keys))?;
+
+    write_canon_meta(
+        out,
+        &CanonMeta {
+            stage: STAGE.to_string(),
+            estimator: estimator.name().to_string(),
+            group: cfg.group,
+            knn: cfg.knn,
+            weights_sha256: description.weights_sha256().map(str::to_string),
+            config_hash: config_hash.clone(),
+            inputs: datasets
+                .iter()
+                .map(|d| CanonInputMeta {
+                    path: d.path.to_string_lossy().into_owned(),
+                    config_hash: d.config_hash.clone(),
+                })
+                .collect(),
+            episodes: total_episodes,
+            frames: fin.frames,
+            degenerate_frames: parts.degenerate,
+            pipeline: config_text.to_string(),
+        },
+    )?;
+
+    Ok(CanonSummary {
+        estimator: estimator.name().to_string(),
+        group: cfg.group,
+        config_hash,
+        episodes: total_episodes,
+        computed: parts.computed,
+        skipped: parts.skipped,
+        frames: fin.frames,
+        degenerate_frames: parts.degenerate,
+        finalize: fin,
+    })
+}
+
+/// Opens every input; they must share one ingest config (one canon config hash covers them).
+fn open_inputs(inputs: &[&Path], out: &Path) -> Result<Vec<Input>, CanonError> {
     let datasets = inputs
         .iter()
         .map(|p| open_input(p))
         .collect::<Result<Vec<_>, _>>()?;
     let first = datasets
         .first()
-        .ok_or_else(|| input_err(first_path, "no input datasets"))?;
+        .ok_or_else(|| input_err(out, "no input datasets"))?;
     for d in &datasets {
         if d.config_hash != first.config_hash {
             return Err(input_err(
@@ -283,52 +346,50 @@ pub fn canonicalize_datasets(
             ));
         }
     }
-    let q = cfg.knn;
-    if q == 0 || q > first.n_points || first.n_points > super::knn::MAX_POINTS {
+    Ok(datasets)
+}
+
+/// `[canon] knn` = q against the inputs' N points per cloud.
+fn check_knn(q: usize, n_points: usize) -> Result<(), CanonError> {
+    if q == 0 || q > n_points || n_points > super::knn::MAX_POINTS {
         return Err(CanonError::Estimator {
             key: "canon.knn",
             message: format!(
-                "{q} neighbours of {}-point clouds (1..=N, N <= {})",
-                first.n_points,
+                "{q} neighbours of {n_points}-point clouds (1..=N, N <= {})",
                 super::knn::MAX_POINTS
             ),
         });
     }
+    Ok(())
+}
 
-    let built;
-    let estimator: &dyn FrameEstimator = match opts.estimator {
-        Some(e) => e,
-        None => {
-            built = estimator_for(cfg)?;
-            built.as_ref()
-        }
+/// What [`canon_parts`] did.
+struct Parts {
+    /// Every input episode's part, in input order.
+    keys: Vec<PartKey>,
+    computed: usize,
+    skipped: usize,
+    degenerate: u64,
+}
+
+/// The part of every input episode: reused when on disk, computed and written otherwise.
+fn canon_parts(
+    estimator: &dyn FrameEstimator,
+    datasets: &[Input],
+    out: &Path,
+    prov: &Provenance,
+    opts: &EpisodeOptions,
+    progress: &mut dyn FnMut(CanonEvent<'_>),
+) -> Result<Parts, CanonError> {
+    let mut parts = Parts {
+        keys: Vec::new(),
+        computed: 0,
+        skipped: 0,
+        degenerate: 0,
     };
-    let descriptor = canon_descriptor(
-        cfg,
-        estimator.name(),
-        opts.weights_sha256.as_deref(),
-        &first.config_hash,
-    )?;
-    let prov = Provenance::new(STAGE, descriptor);
-    let config_hash = prov.config_hash();
-
-    let total_frames: u64 = datasets.iter().map(|d| d.ds.info().total_frames).sum();
-    let total_episodes: usize = datasets.iter().map(|d| d.ds.episodes().len()).sum();
-    progress(CanonEvent::Planned {
-        episodes: total_episodes,
-        frames: total_frames,
-    });
-
-    let ep_opts = EpisodeOptions {
-        knn: q,
-        batch_frames: opts.batch_frames.max(1),
-        threads: opts.threads.max(1),
-    };
-    let mut keys = Vec::with_capacity(total_episodes);
-    let (mut computed, mut skipped, mut degenerate) = (0usize, 0usize, 0u64);
-    for d in &datasets {
+    for d in datasets {
         for (i, ep) in d.ds.episodes().iter().enumerate() {
-            let key = PartKey::of(&ep.source, &prov)?;
+            let key = PartKey::of(&ep.source, prov)?;
             // A part on disk is reused only if it reads back with the canon columns; a part
             // that does not (truncated by hand, or from an older canon format under the same
             // hash) is recomputed and atomically replaced rather than trusted.
@@ -342,28 +403,32 @@ pub fn canonicalize_datasets(
                 None => {
                     let batch = d.ds.read_episode(i)?;
                     let task = ep.tasks.first().map(String::as_str).unwrap_or_default();
-                    let (canon, deg) = canon_batch(estimator, d, &ep.source, &batch, &ep_opts, q)?;
-                    write_part(out, &prov, task, &ep.source, &canon)?;
+                    let (canon, deg) = canon_batch(estimator, d, &ep.source, &batch, opts)?;
+                    write_part(out, prov, task, &ep.source, &canon)?;
                     (deg, false)
                 }
             };
             if was_skipped {
-                skipped += 1;
+                parts.skipped += 1;
             } else {
-                computed += 1;
+                parts.computed += 1;
             }
-            degenerate += deg;
+            parts.degenerate += deg;
             progress(CanonEvent::Episode {
                 source: &ep.source,
                 frames: ep.length,
                 degenerate: deg,
                 skipped: was_skipped,
             });
-            keys.push(key);
+            parts.keys.push(key);
         }
     }
+    Ok(parts)
+}
 
-    progress(CanonEvent::Finalizing);
+/// Finalize's options: the first input's dataset settings and feature names, the canon
+/// columns' names, and exactly the parts `keys`.
+fn finalize_options(first: &Input, prov: &Provenance, keys: Vec<PartKey>) -> FinalizeOptions {
     let info = first.ds.info();
     let mut fo = FinalizeOptions::new(prov.clone(), info.fps);
     fo.robot_type = info.robot_type.clone();
@@ -379,45 +444,17 @@ pub fn canonicalize_datasets(
             }
         }
     }
-    fo.names.extend(canon_feature_names(first.action.names()));
+    fo.names.extend(canon_feature_names(first.action));
     fo.parts = PartSelection::Only(keys);
-    let fin = finalize(out, &fo)?;
+    fo
+}
 
-    let meta = CanonMeta {
-        stage: STAGE.to_string(),
-        estimator: estimator.name().to_string(),
-        group: cfg.group,
-        knn: q,
-        weights_sha256: opts.weights_sha256.clone(),
-        config_hash: config_hash.clone(),
-        inputs: datasets
-            .iter()
-            .map(|d| CanonInputMeta {
-                path: d.path.to_string_lossy().into_owned(),
-                config_hash: d.config_hash.clone(),
-            })
-            .collect(),
-        episodes: total_episodes,
-        frames: fin.frames,
-        degenerate_frames: degenerate,
-        pipeline: config_text.to_string(),
-    };
+/// Writes `meta/canon.json`.
+fn write_canon_meta(out: &Path, meta: &CanonMeta) -> Result<(), CanonError> {
     let meta_path = out.join(CANON_META_PATH);
-    let text =
-        serde_json::to_string_pretty(&meta).map_err(|e| DatasetError::json(&meta_path, e))?;
+    let text = serde_json::to_string_pretty(meta).map_err(|e| DatasetError::json(&meta_path, e))?;
     write_atomic(&meta_path, text.as_bytes())?;
-
-    Ok(CanonSummary {
-        estimator: estimator.name().to_string(),
-        group: cfg.group,
-        config_hash,
-        episodes: total_episodes,
-        computed,
-        skipped,
-        frames: fin.frames,
-        degenerate_frames: degenerate,
-        finalize: fin,
-    })
+    Ok(())
 }
 
 /// Reads `meta/canon.json` of a canonical dataset.
@@ -434,8 +471,8 @@ fn canon_batch(
     source: &SourceInfo,
     batch: &RecordBatch,
     opts: &EpisodeOptions,
-    q: usize,
 ) -> Result<(RecordBatch, u64), CanonError> {
+    let q = opts.knn;
     let ctx = source.path.as_str();
     let n = d.n_points;
     let a = d.action.dim();
@@ -503,30 +540,66 @@ fn count_degenerate(path: &Path) -> Result<u64, CanonError> {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::canon::pca::PcaEstimator;
+    use crate::canon::planar::{PlanarPcaEstimator, So2};
 
     #[test]
-    fn descriptor_is_toml_with_the_resolved_settings() {
-        let cfg = CanonConfig::default();
-        let text = canon_descriptor(&cfg, "pca", None, "abc123").unwrap();
+    fn descriptor_is_toml_of_the_estimator_as_it_describes_itself() {
+        let pca = PcaEstimator::default().describe();
+        let text = canon_descriptor(&pca, 10, "abc123").unwrap();
         let v: toml::Value = toml::from_str(&text).unwrap();
-        assert_eq!(v["canon"]["estimator"].as_str(), Some("pca"));
-        assert_eq!(v["canon"]["group"].as_str(), Some("so3"));
-        assert_eq!(v["canon"]["knn"].as_integer(), Some(10));
-        assert_eq!(v["resolved"]["estimator"].as_str(), Some("pca"));
-        assert_eq!(v["resolved"]["weights_sha256"].as_str(), Some(""));
-        assert_eq!(v["resolved"]["input_config_hash"].as_str(), Some("abc123"));
         assert_eq!(
-            v["resolved"]["canon_format"].as_integer(),
+            v["canon_format"].as_integer(),
             Some(i64::from(CANON_FORMAT))
         );
+        assert_eq!(v["input_config_hash"].as_str(), Some("abc123"));
+        assert_eq!(v["knn"].as_integer(), Some(10));
+        assert_eq!(v["estimator"]["name"].as_str(), Some("pca"));
+        assert!(v["estimator"].get("weights_sha256").is_none());
+        let settings = &v["estimator"]["settings"];
+        assert_eq!(settings["min_relative_gap"].as_float(), Some(1e-3));
+        assert_eq!(settings["min_skewness"].as_float(), Some(1e-3));
+        assert_eq!(settings.as_table().map(|t| t.len()), Some(2));
+        // No `[canon]` keys the estimator does not read (vn_seed, vn_checkpoint, group).
+        assert!(!text.contains("vn_seed") && !text.contains("group"));
+
+        // A wrapper carries what it wraps, weights' hash included.
+        let vn_like = Description::new("vn")
+            .with_weights("ff00")
+            .with("k", 10usize);
+        let so2 = Description::new("vn+so2")
+            .with("min_horizontal", 0.05)
+            .wrapping(vn_like);
+        assert_eq!(so2.weights_sha256(), Some("ff00"));
+        let w: toml::Value =
+            toml::from_str(&canon_descriptor(&so2, 10, "abc123").unwrap()).unwrap();
+        assert_eq!(
+            w["estimator"]["inner"]["weights_sha256"].as_str(),
+            Some("ff00")
+        );
+        assert_eq!(
+            w["estimator"]["inner"]["settings"]["k"].as_integer(),
+            Some(10)
+        );
+
         // Anything that changes the rows changes the text (and so the config hash).
-        let w = canon_descriptor(&cfg, "pca", Some("ff00"), "abc123").unwrap();
-        let i = canon_descriptor(&cfg, "pca", None, "abc124").unwrap();
-        let g = CanonConfig {
-            group: Group::So2,
-            ..cfg.clone()
-        };
-        let g = canon_descriptor(&g, "pca-xy", None, "abc123").unwrap();
-        assert!(text != w && text != i && text != g && w != i);
+        let texts = [
+            text.clone(),
+            canon_descriptor(&pca, 10, "abc124").unwrap(),
+            canon_descriptor(&pca, 9, "abc123").unwrap(),
+            canon_descriptor(&PlanarPcaEstimator::default().describe(), 10, "abc123").unwrap(),
+            canon_descriptor(
+                &So2::new(Box::new(PcaEstimator::default())).describe(),
+                10,
+                "abc123",
+            )
+            .unwrap(),
+        ];
+        for (i, a) in texts.iter().enumerate() {
+            for b in &texts[i + 1..] {
+                assert_ne!(a, b);
+            }
+        }
+        assert_eq!(canon_descriptor(&pca, 10, "abc123").unwrap(), text);
     }
 }

@@ -1,6 +1,6 @@
 //! `translation`: decentring only, T = (I, mean(x)) (translation invariance, no rotation).
 
-use super::estimator::{CanonicalFrame, EstimateError, FrameEstimator};
+use super::estimator::{CanonicalFrame, Description, EstimateError, FrameEstimator};
 use super::moments::mean;
 use crate::geometry::identity;
 
@@ -11,6 +11,10 @@ pub struct TranslationEstimator;
 impl FrameEstimator for TranslationEstimator {
     fn name(&self) -> &str {
         "translation"
+    }
+
+    fn describe(&self) -> Description {
+        Description::new(self.name())
     }
 
     fn estimate_one(&self, cloud: &[[f32; 3]]) -> Result<CanonicalFrame, EstimateError> {

@@ -1,15 +1,17 @@
-//! `canopy-canon` / the canon step of `canopy run`: a bar over frames, the summary.
+//! `canopy-canon` / the canon step of `canopy run`: the estimator the pipeline names, a bar over
+//! frames, the summary.
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 
 use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
 
-use canopy::canon::FrameEstimator;
-use canopy::canon::select::in_group;
-use canopy::canon::stage::{CanonEvent, CanonOptions, canonicalize_datasets};
-use canopy::config::{Estimator, Pipeline};
-use canopy::model::VnEstimatorConfig;
-use canopy::model::vn_estimator::{Precision, VnFrameEstimator};
+use super::CliError;
+use crate::canon::FrameEstimator;
+use crate::canon::select::in_group;
+use crate::canon::stage::{CanonEvent, CanonOptions, CanonSummary, canonicalize_datasets};
+use crate::canon::vn::{Precision, VnFrameEstimator};
+use crate::config::{Estimator, Group, Pipeline};
+use crate::model::VnEstimatorConfig;
 
 pub struct CanonArgs {
     pub pipeline: Pipeline,
@@ -20,7 +22,28 @@ pub struct CanonArgs {
     pub quiet: bool,
 }
 
-pub fn run(args: &CanonArgs) -> anyhow::Result<()> {
+/// The estimator of a pipeline that `canon::estimator_for` cannot make: `vn`, whose weights
+/// come from `[canon] vn_checkpoint` or, unset, the seeded init of `vn_seed` (the paper's
+/// "frozen"), with the architecture of `[train]`. `None` for the other estimators.
+pub fn vn_estimator(pipeline: &Pipeline) -> Result<Option<Box<dyn FrameEstimator>>, CliError> {
+    let canon = &pipeline.canon;
+    if canon.estimator != Estimator::Vn {
+        return Ok(None);
+    }
+    let cfg = VnEstimatorConfig {
+        hidden: pipeline.train.vn_hidden,
+        layers: pipeline.train.vn_layers,
+        k: canon.knn,
+    };
+    let est = match &canon.vn_checkpoint {
+        Some(path) => VnFrameEstimator::from_file(cfg, path, Precision::F64)?,
+        None => VnFrameEstimator::seeded(cfg, canon.vn_seed, Precision::F64)?,
+    };
+    Ok(Some(in_group(Box::new(est), canon.group)))
+}
+
+/// Runs the canon stage with a bar over frames (none with `quiet`) and returns its summary.
+pub fn run(args: &CanonArgs) -> Result<CanonSummary, CliError> {
     let bar = ProgressBar::with_draw_target(
         None,
         if args.quiet {
@@ -33,27 +56,12 @@ pub fn run(args: &CanonArgs) -> anyhow::Result<()> {
         ProgressStyle::with_template("canon [{bar:30}] {pos}/{len} frames {elapsed} (eta {eta})")
             .unwrap_or_else(|_| ProgressStyle::default_bar()),
     );
-    let inputs: Vec<&std::path::Path> = args.inputs.iter().map(|p| p.as_path()).collect();
-    // `vn` needs its weights: a checkpoint, or the seeded random init (the paper's "frozen").
-    let mut options = CanonOptions::default();
-    let canon = &args.pipeline.canon;
-    let vn: Option<Box<dyn FrameEstimator>>;
-    if canon.estimator == Estimator::Vn {
-        let cfg = VnEstimatorConfig {
-            hidden: args.pipeline.train.vn_hidden,
-            layers: args.pipeline.train.vn_layers,
-            k: canon.knn,
-        };
-        let est = match &canon.vn_checkpoint {
-            Some(path) => VnFrameEstimator::from_file(cfg, path, Precision::F64)?,
-            None => VnFrameEstimator::seeded(cfg, canon.vn_seed, Precision::F64)?,
-        };
-        options.weights_sha256 = Some(est.weights_sha256().to_string());
-        vn = Some(in_group(Box::new(est), canon.group));
-    } else {
-        vn = None;
-    }
-    options.estimator = vn.as_deref();
+    let inputs: Vec<&Path> = args.inputs.iter().map(|p| p.as_path()).collect();
+    let vn = vn_estimator(&args.pipeline)?;
+    let options = CanonOptions {
+        estimator: vn.as_deref(),
+        ..CanonOptions::default()
+    };
     let summary = canonicalize_datasets(
         &inputs,
         &args.out,
@@ -67,19 +75,23 @@ pub fn run(args: &CanonArgs) -> anyhow::Result<()> {
         },
     )?;
     bar.finish_and_clear();
-    println!(
-        "canon: {} episodes ({} computed, {} unchanged), {} frames, estimator {} ({}), {} degenerate frames flagged -> {}",
-        summary.episodes,
-        summary.computed,
-        summary.skipped,
-        summary.frames,
-        summary.estimator,
-        match summary.group {
-            canopy::config::Group::So3 => "so3",
-            canopy::config::Group::So2 => "so2",
+    Ok(summary)
+}
+
+/// The summary line of a run into `out`, as printed (ends in `\n`).
+pub fn report(s: &CanonSummary, out: &Path) -> String {
+    format!(
+        "canon: {} episodes ({} computed, {} unchanged), {} frames, estimator {} ({}), {} degenerate frames flagged -> {}\n",
+        s.episodes,
+        s.computed,
+        s.skipped,
+        s.frames,
+        s.estimator,
+        match s.group {
+            Group::So3 => "so3",
+            Group::So2 => "so2",
         },
-        summary.degenerate_frames,
-        args.out.display()
-    );
-    Ok(())
+        s.degenerate_frames,
+        out.display()
+    )
 }

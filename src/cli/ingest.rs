@@ -1,14 +1,15 @@
 //! `canopy-ingest` / the ingest step of `canopy run`: bars per bag and overall, the summary.
 
 use std::collections::HashMap;
+use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
 use std::sync::Mutex;
 
-use anyhow::Context;
 use indicatif::{MultiProgress, ProgressBar, ProgressDrawTarget, ProgressStyle};
 
-use canopy::config::Pipeline;
-use canopy::ingest::{
+use super::CliError;
+use crate::config::Pipeline;
+use crate::ingest::{
     BagOutcome, BagStatus, IngestOptions, IngestProgress, IngestSummary, discover_inputs,
     run_ingest,
 };
@@ -58,24 +59,39 @@ impl IngestProgress for Bars {
         }
         self.overall.inc(1);
         if let BagStatus::Failed(e) = &outcome.status {
-            self.multi.suspend(|| eprintln!("ingest: FAILED {e}"));
+            // Above the bars, where they are drawn; the report lists every failure again, so
+            // a line the terminal could not take loses nothing.
+            let _ = self.multi.println(format!("ingest: FAILED {e}"));
         }
     }
 }
 
-pub fn parse_shard(s: &str) -> anyhow::Result<(usize, usize)> {
-    let (i, n) = s
-        .split_once('/')
-        .context("--shard: expected i/n, e.g. 0/8")?;
-    let (i, n): (usize, usize) = (i.trim().parse()?, n.trim().parse()?);
-    anyhow::ensure!(n > 0 && i < n, "--shard {i}/{n}: need 0 <= i < n");
+/// `--shard i/n`: shard i of n, 0 <= i < n.
+pub fn parse_shard(s: &str) -> Result<(usize, usize), CliError> {
+    let bad = || {
+        CliError::Usage(format!(
+            "--shard {s}: expected i/n with 0 <= i < n, e.g. 0/8"
+        ))
+    };
+    let (i, n) = s.split_once('/').ok_or_else(bad)?;
+    let i: usize = i.trim().parse().map_err(|_| bad())?;
+    let n: usize = n.trim().parse().map_err(|_| bad())?;
+    if n == 0 || i >= n {
+        return Err(bad());
+    }
     Ok((i, n))
 }
 
-/// Runs ingest and prints its summary; `Ok(false)` when some input failed.
-pub fn run(args: &IngestArgs) -> anyhow::Result<bool> {
+/// Runs ingest with progress bars (none with `quiet`) and returns its summary; some inputs may
+/// have failed (`summary.failed()`), the others are converted.
+pub fn run(args: &IngestArgs) -> Result<IngestSummary, CliError> {
     let bags = discover_inputs(&args.inputs)?;
-    anyhow::ensure!(!bags.is_empty(), "no bags found in {:?}", args.inputs);
+    if bags.is_empty() {
+        return Err(CliError::Usage(format!(
+            "no bags found in {:?}",
+            args.inputs
+        )));
+    }
     let multi = MultiProgress::with_draw_target(if args.quiet {
         ProgressDrawTarget::hidden()
     } else {
@@ -97,11 +113,12 @@ pub fn run(args: &IngestArgs) -> anyhow::Result<bool> {
     };
     let summary = run_ingest(&bags, &args.pipeline, &args.out, &options, &bars)?;
     bars.overall.finish_and_clear();
-    print_summary(&summary, &args.out);
-    Ok(summary.failed() == 0)
+    Ok(summary)
 }
 
-fn print_summary(s: &IngestSummary, out: &Path) {
+/// The summary of a run into `out`, as printed: one line of totals, then dropped frames,
+/// superseded depth frames and each failed bag, where there are any (every line ends in `\n`).
+pub fn report(s: &IngestSummary, out: &Path) -> String {
     let (mut converted, mut skipped) = (0, 0);
     let (mut empty, mut superseded) = (0, 0);
     for o in &s.outcomes {
@@ -119,7 +136,10 @@ fn print_summary(s: &IngestSummary, out: &Path) {
             BagStatus::Failed(_) => {}
         }
     }
-    println!(
+    let mut text = String::new();
+    // Writing into a String cannot fail.
+    let _ = writeln!(
+        text,
         "ingest: {} bags ({converted} converted, {skipped} unchanged, {} failed) -> {}: {} episodes, {} frames, {} data files, {:.1} s",
         s.outcomes.len(),
         s.failed(),
@@ -134,20 +154,23 @@ fn print_summary(s: &IngestSummary, out: &Path) {
         if empty > 0 {
             parts.push(format!("ticks without a depth frame: {empty}"));
         }
-        println!(
+        let _ = writeln!(
+            text,
             "ingest: dropped {} frames ({})",
             s.drops.total(),
             parts.join(", ")
         );
     }
     if superseded > 0 {
-        println!(
+        let _ = writeln!(
+            text,
             "ingest: {superseded} depth frames not chosen by any tick (camera faster than rate_hz)"
         );
     }
     for o in &s.outcomes {
         if let BagStatus::Failed(e) = &o.status {
-            println!("ingest: FAILED {e}");
+            let _ = writeln!(text, "ingest: FAILED {e}");
         }
     }
+    text
 }

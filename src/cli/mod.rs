@@ -1,8 +1,35 @@
-//! Command-line side shared by the stage binaries and `canopy run` (included with `#[path]`
-//! from `src/bin/*`, so printing stays out of the library).
-
-#![allow(dead_code)]
+//! The command line's side of the library: what the binaries in `src/bin/` share, so that each
+//! stage's binary and `canopy run` call the same functions and cannot drift apart.
+//!
+//! - [`stages`]: the typed [`Stage`]s in pipeline order, where each writes, and running one.
+//! - [`ingest`], [`canon`]: one stage with progress bars, returning its summary.
+//!
+//! Printing: summaries come back as values and as text ([`ingest::report`], [`canon::report`])
+//! and the binaries print them, so the library still writes nothing to stdout and the lines can
+//! be tested. The one exception is progress, which has to be drawn while a stage runs, from its
+//! callbacks: bars on stderr (indicatif; hidden with `--quiet` or when stderr is not a terminal),
+//! and a failed bag's line above them as it happens (the report lists it again).
 
 pub mod canon;
 pub mod ingest;
 pub mod stages;
+
+pub use stages::{Outcome, Stage};
+
+use crate::canon::CanonError;
+use crate::ingest::IngestError;
+use crate::model::ModelError;
+
+/// Why a stage could not run. The causes keep their own text (the binaries print the chain).
+#[derive(Debug, thiserror::Error)]
+pub enum CliError {
+    #[error(transparent)]
+    Ingest(#[from] IngestError),
+    #[error(transparent)]
+    Canon(#[from] CanonError),
+    #[error(transparent)]
+    Model(#[from] ModelError),
+    /// A command-line argument or the inputs it names.
+    #[error("{0}")]
+    Usage(String),
+}

@@ -1,32 +1,66 @@
 //! The stages in pipeline order. Each stage binary and `canopy run` call the same function, so
 //! the two paths cannot drift apart.
 
-use canopy::config::Pipeline;
+use std::fmt;
+use std::path::PathBuf;
+
+use super::CliError;
+use crate::config::Pipeline;
+
+/// One stage of the pipeline.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub enum Stage {
+    Ingest,
+    Canon,
+    Train,
+    Eval,
+}
+
+impl Stage {
+    /// Pipeline order.
+    pub const ORDER: [Stage; 4] = [Stage::Ingest, Stage::Canon, Stage::Train, Stage::Eval];
+
+    /// The stage's name (its section in the pipeline file, its binary `canopy-<name>`).
+    pub fn name(self) -> &'static str {
+        match self {
+            Stage::Ingest => "ingest",
+            Stage::Canon => "canon",
+            Stage::Train => "train",
+            Stage::Eval => "eval",
+        }
+    }
+
+    /// Where the stage writes under `[run] output_dir`: `clouds`, `canonical`, `train`, `eval`.
+    pub fn dir(self, pipeline: &Pipeline) -> PathBuf {
+        let sub = match self {
+            Stage::Ingest => "clouds",
+            Stage::Canon => "canonical",
+            Stage::Train => "train",
+            Stage::Eval => "eval",
+        };
+        pipeline.run.output_dir.join(sub)
+    }
+
+    /// The line a stage that is not built yet prints (with exit status 2).
+    pub fn not_implemented_line(self) -> String {
+        format!("{self}: not implemented yet")
+    }
+}
+
+impl fmt::Display for Stage {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(self.name())
+    }
+}
 
 /// What a stage did.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[derive(Debug, Clone, PartialEq, Eq)]
 pub enum Outcome {
-    Done,
+    /// It ran: its summary for the terminal, and whether every input went through (ingest
+    /// converts the other bags when one fails, and says so).
+    Done { report: String, complete: bool },
     /// The stage is not built yet: it says so and produces nothing (never a fake result).
     NotImplemented,
-}
-
-/// Pipeline order.
-pub const ORDER: [&str; 4] = ["ingest", "canon", "train", "eval"];
-
-/// Line printed (and exit status 2) by a stage that is not built yet.
-pub fn not_implemented_line(stage: &str) -> String {
-    format!("{stage}: not implemented yet")
-}
-
-/// Where a stage writes under `[run] output_dir`.
-pub fn stage_dir(pipeline: &Pipeline, stage: &str) -> std::path::PathBuf {
-    let sub = match stage {
-        "ingest" => "clouds",
-        "canon" => "canonical",
-        other => other,
-    };
-    pipeline.run.output_dir.join(sub)
 }
 
 /// Default parallelism: one bag per core.
@@ -34,38 +68,38 @@ pub fn default_jobs() -> usize {
     std::thread::available_parallelism().map_or(1, |n| n.get())
 }
 
-/// Runs one stage of `pipeline` as `canopy run` does.
-pub fn run_stage(stage: &str, pipeline: &Pipeline, quiet: bool) -> anyhow::Result<Outcome> {
+/// Runs one stage of `pipeline` as `canopy run` does: inputs and outputs from `[run]`.
+pub fn run_stage(stage: Stage, pipeline: &Pipeline, quiet: bool) -> Result<Outcome, CliError> {
     match stage {
-        "ingest" => {
+        Stage::Ingest => {
             let args = super::ingest::IngestArgs {
                 pipeline: pipeline.clone(),
                 inputs: pipeline.run.inputs.clone(),
-                out: stage_dir(pipeline, "ingest"),
+                out: Stage::Ingest.dir(pipeline),
                 jobs: default_jobs(),
                 shard: None,
                 quiet,
             };
-            anyhow::ensure!(super::ingest::run(&args)?, "some inputs failed to convert");
-            Ok(Outcome::Done)
+            let summary = super::ingest::run(&args)?;
+            Ok(Outcome::Done {
+                report: super::ingest::report(&summary, &args.out),
+                complete: summary.failed() == 0,
+            })
         }
-        "canon" => {
-            super::canon::run(&super::canon::CanonArgs {
+        Stage::Canon => {
+            let args = super::canon::CanonArgs {
                 pipeline: pipeline.clone(),
                 pipeline_text: pipeline.resolved_toml(),
-                inputs: vec![stage_dir(pipeline, "ingest")],
-                out: stage_dir(pipeline, "canon"),
+                inputs: vec![Stage::Ingest.dir(pipeline)],
+                out: Stage::Canon.dir(pipeline),
                 quiet,
-            })?;
-            Ok(Outcome::Done)
+            };
+            let summary = super::canon::run(&args)?;
+            Ok(Outcome::Done {
+                report: super::canon::report(&summary, &args.out),
+                complete: true,
+            })
         }
-        "train" | "eval" => Ok(Outcome::NotImplemented),
-        other => anyhow::bail!("unknown stage `{other}`"),
+        Stage::Train | Stage::Eval => Ok(Outcome::NotImplemented),
     }
-}
-
-/// `main` of a stage binary that is not built yet: exit status 2 with the standard line.
-pub fn not_implemented_main(stage: &str) -> std::process::ExitCode {
-    eprintln!("{}", not_implemented_line(stage));
-    std::process::ExitCode::from(2)
 }

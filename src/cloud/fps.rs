@@ -10,15 +10,7 @@
 //! with duplicate points) the lowest such index is next, while Open3D would repeat its last pick.
 
 use super::error::CloudError;
-
-/// The squared distance of the definition (f64 of the f32 values, summed x, y, z in that order).
-#[inline(always)]
-pub fn sq_dist(a: [f32; 3], b: [f32; 3]) -> f64 {
-    let dx = f64::from(a[0]) - f64::from(b[0]);
-    let dy = f64::from(a[1]) - f64::from(b[1]);
-    let dz = f64::from(a[2]) - f64::from(b[2]);
-    dx * dx + dy * dy + dz * dz
-}
+use crate::geometry::dist2;
 
 /// Work counters of one FPS run (to compare the pruning with the reference).
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
@@ -90,7 +82,7 @@ pub fn fps_reference_with_stats(
         let mut best = -0.5;
         let mut best_i = None;
         for (j, (m, &q)) in min_d.iter_mut().zip(points).enumerate() {
-            let d = sq_dist(q, p);
+            let d = dist2(&q, &p);
             if d < *m {
                 *m = d;
             }

@@ -3,12 +3,12 @@
 //!
 //! Every node keeps the largest current min-distance of its points (`max`, with the lowest index
 //! that has it). When a point p is picked, a node whose box lies at computed squared distance
-//! `bd >= max` from p is skipped: every point q in it has computed `sq_dist(q, p) >= bd` (see
-//! below), so `min(m_q, sq_dist(q, p)) = m_q` for all of them, exactly as the reference's loop
+//! `bd >= max` from p is skipped: every point q in it has computed `dist2(q, p) >= bd` (see
+//! below), so `min(m_q, dist2(q, p)) = m_q` for all of them, exactly as the reference's loop
 //! leaves them. The points that are updated get the reference's very f64 values, so the arg-max
 //! (ties to the lowest index, see `better`) is the reference's pick, step after step.
 //!
-//! Why `bd <= sq_dist(q, p)` holds in floating point, not only in real numbers: per axis the box
+//! Why `bd <= dist2(q, p)` holds in floating point, not only in real numbers: per axis the box
 //! gap is `lo - p` (or `p - hi`, or 0) computed in f64 from the same f32 values, and for q in the
 //! box `q - p >= lo - p >= 0` in reals; rounding is monotone, so `fl(q - p) >= fl(lo - p)`; squaring
 //! and adding non-negative terms in the same order are monotone too.
@@ -58,10 +58,10 @@ struct Tree {
     lower: LowerFn,
 }
 
-/// `m = min(m, sq_dist(q, p))` over a leaf's points (SoA slices of one length).
+/// `m = min(m, dist2(q, p))` over a leaf's points (SoA slices of one length).
 type LowerFn = fn(&mut [f64], &[f32], &[f32], &[f32], [f64; 3]);
 
-/// The one loop body: the expression of `sq_dist(q, p)`, branch-free so that it vectorizes. Wider
+/// The one loop body: the expression of `dist2(q, p)`, branch-free so that it vectorizes. Wider
 /// vectors change nothing in the result: every lane does the same IEEE operations (no FMA: Rust
 /// never contracts a * b + c).
 #[inline(always)]
@@ -148,7 +148,7 @@ fn build(points: &[[f32; 3]]) -> Tree {
     }
 }
 
-/// Squared distance from p to the box, with the same operations as `sq_dist` (see module doc).
+/// Squared distance from p to the box, with the operations of `geometry::dist2` (see module doc).
 /// An empty box (lo = +inf) is infinitely far.
 #[inline]
 fn box_dist(p: [f64; 3], lo: &[f64; 3], hi: &[f64; 3]) -> f64 {

@@ -17,7 +17,7 @@ pub mod sample;
 pub use crop::{CropBox, CroppedCloud, Extrinsic, transform_and_crop};
 pub use deproject::{CameraPoints, Deprojector, Depth, DepthRange, deproject};
 pub use error::CloudError;
-pub use fps::{FpsStats, fps, fps_reference, fps_reference_with_stats, fps_with_stats, sq_dist};
+pub use fps::{FpsStats, fps, fps_reference, fps_reference_with_stats, fps_with_stats};
 pub use intrinsics::{Intrinsics, RayTables};
 pub use pad::{PadPolicy, Sample, pad_cyclic, sample_indices};
 pub use sample::{FpsConfig, FrameSampler, SampledCloud, crop_and_sample, sample_cropped};

@@ -3,7 +3,8 @@
 use super::error::CloudError;
 use super::fps::fps;
 
-/// The pipeline file's `pad_policy` (`"drop"` or `"pad"`), default `drop`.
+/// What to do with a frame that has fewer valid cropped points than `n_points`: the pipeline
+/// file's `[ingest] too_few_points` (`"drop"` or `"pad"`), default `drop`.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
 #[serde(rename_all = "lowercase")]
 pub enum PadPolicy {

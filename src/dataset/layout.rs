@@ -4,7 +4,7 @@
 //! OUT/
 //!   .parts/<input-sha256[..16]>-<config-hash[..16]>.parquet   one per input (unit of work)
 //!   data/chunk-000/file-000.parquet ...                       whole episodes per file
-//!   meta/info.json  meta/stats.json  meta/tasks.parquet  meta/canopy.json
+//!   meta/info.json  meta/stats.json  meta/tasks.parquet  meta/canopy.json  (meta/canon.json)
 //!   meta/episodes/chunk-000/file-000.parquet
 //! ```
 
@@ -30,6 +30,8 @@ pub const INFO_PATH: &str = "meta/info.json";
 pub const STATS_PATH: &str = "meta/stats.json";
 pub const TASKS_PATH: &str = "meta/tasks.parquet";
 pub const CANOPY_META_PATH: &str = "meta/canopy.json";
+/// The canon stage's record of a canonical dataset (`canon::stage::CanonMeta`).
+pub const CANON_META_PATH: &str = "meta/canon.json";
 /// canopy writes all episode rows into the first episodes file (LeRobot splits it by size;
 /// one row per episode stays far below 100 MB for any realistic dataset).
 pub const EPISODES_PATH: &str = "meta/episodes/chunk-000/file-000.parquet";

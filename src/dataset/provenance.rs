@@ -10,6 +10,7 @@ use serde::{Deserialize, Serialize};
 use sha2::{Digest, Sha256};
 
 use super::error::{DatasetError, Result};
+use crate::hex;
 
 /// canopy's version, as written into `canopy.version`.
 pub const CANOPY_VERSION: &str = env!("CARGO_PKG_VERSION");
@@ -81,7 +82,7 @@ impl Provenance {
 
 /// Lowercase hex SHA-256 of a resolved config text.
 pub fn config_hash(config_text: &str) -> String {
-    hex(&Sha256::digest(config_text.as_bytes()))
+    hex::encode(&Sha256::digest(config_text.as_bytes()))
 }
 
 /// Lowercase hex SHA-256 and size of a file, read in 1 MiB blocks (memory stays flat).
@@ -105,7 +106,7 @@ pub fn sha256_path(path: &Path) -> Result<(String, u64)> {
             h.update(sha.as_bytes());
             h.update(b"\n");
         }
-        Ok((hex(&h.finalize()), total))
+        Ok((hex::encode(&h.finalize()), total))
     } else {
         sha256_file(path)
     }
@@ -125,7 +126,7 @@ fn sha256_file(path: &Path) -> Result<(String, u64)> {
         h.update(chunk);
         size = size.saturating_add(n as u64);
     }
-    Ok((hex(&h.finalize()), size))
+    Ok((hex::encode(&h.finalize()), size))
 }
 
 /// Relative paths (with `/`) of the regular files under `dir`.
@@ -147,17 +148,6 @@ fn collect_files(root: &Path, dir: &Path, out: &mut Vec<String>) -> Result<()> {
         }
     }
     Ok(())
-}
-
-/// Lowercase hex of bytes.
-pub fn hex(bytes: &[u8]) -> String {
-    const DIGITS: &[u8; 16] = b"0123456789abcdef";
-    let mut s = String::with_capacity(bytes.len() * 2);
-    for b in bytes {
-        s.push(char::from(DIGITS[usize::from(b >> 4)]));
-        s.push(char::from(DIGITS[usize::from(b & 0x0f)]));
-    }
-    s
 }
 
 /// Looks up a key-value entry.

@@ -29,44 +29,19 @@ pub const NUMBERED_COLUMNS: [&str; 3] = [COL_INDEX, COL_EPISODE_INDEX, COL_TASK_
 /// Name of the item field of every list (Arrow's and pyarrow's default).
 pub const LIST_ITEM: &str = "item";
 
-/// Length of `observation.state`: position 3, quaternion xyzw 4, gripper 1.
-pub const STATE_DIM: usize = 8;
+// The state and action layouts are defined once, in `crate::action`; the schema is built of
+// them (re-exported here because every reader of a dataset's columns needs them).
+use crate::action::STATE_NAMES;
+pub use crate::action::{ActionKind, STATE_DIM};
 
-/// How `action` is encoded (the pipeline's control mode).
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum ActionKind {
-    /// Position 3 + 6D rotation (first two rows of R) 6 + gripper 1.
-    Absolute,
-    /// Translation of ΔA 3 + axis-angle of ΔR 3 + gripper 1.
-    Relative,
-}
-
-impl ActionKind {
-    pub fn dim(self) -> usize {
-        match self {
-            ActionKind::Absolute => 10,
-            ActionKind::Relative => 7,
-        }
-    }
-
-    /// Per-dimension names, as written into `info.json`.
-    pub fn names(self) -> Vec<String> {
-        let n: &[&str] = match self {
-            ActionKind::Absolute => &[
-                "x", "y", "z", "r00", "r01", "r02", "r10", "r11", "r12", "gripper",
-            ],
-            ActionKind::Relative => &["dx", "dy", "dz", "rx", "ry", "rz", "gripper"],
-        };
-        n.iter().map(|s| s.to_string()).collect()
-    }
+/// Owned copies of a layout's names (as `info.json` and `FinalizeOptions::names` hold them).
+pub fn owned_names(names: &[&str]) -> Vec<String> {
+    names.iter().map(|s| s.to_string()).collect()
 }
 
 /// Per-dimension names of `observation.state`.
 pub fn state_names() -> Vec<String> {
-    ["x", "y", "z", "qx", "qy", "qz", "qw", "gripper"]
-        .iter()
-        .map(|s| s.to_string())
-        .collect()
+    owned_names(&STATE_NAMES)
 }
 
 /// What fixes the ingest schema: points per frame, colour or not, the action encoding.
@@ -90,7 +65,7 @@ impl IngestShape {
     pub fn feature_names(&self) -> BTreeMap<String, Vec<String>> {
         let mut m = BTreeMap::new();
         m.insert(COL_STATE.to_string(), state_names());
-        m.insert(COL_ACTION.to_string(), self.action.names());
+        m.insert(COL_ACTION.to_string(), owned_names(self.action.names()));
         m.insert(
             COL_POINTS.to_string(),
             vec!["points".to_string(), "xyz".to_string()],

@@ -14,6 +14,7 @@
 
 mod axis_angle;
 mod convert;
+mod distance;
 mod error;
 mod gram_schmidt;
 mod mat;
@@ -28,6 +29,7 @@ pub use axis_angle::{
     axis_angle_from_matrix, matrix_from_axis_angle, rotation_angle, rotation_distance,
 };
 pub use convert::{mat3_from_f32, mat3_to_f32, vec3_from_f32, vec3_to_f32};
+pub use distance::dist2;
 pub use error::GeometryError;
 pub use gram_schmidt::gram_schmidt_columns;
 pub use mat::{

@@ -11,10 +11,10 @@ use std::sync::atomic::{AtomicUsize, Ordering};
 use std::time::Instant;
 
 use super::{IngestError, ingest_bag};
-use crate::config::{Control, Pipeline};
+use crate::config::Pipeline;
 use crate::dataset::{
-    ActionKind, EpisodeRecord, FinalizeOptions, IngestShape, PartKey, PartSelection, Provenance,
-    SourceInfo, finalize, part_exists, write_ingest_part,
+    EpisodeRecord, FinalizeOptions, IngestShape, PartKey, PartSelection, Provenance, SourceInfo,
+    finalize, part_exists, write_ingest_part,
 };
 use crate::sync::DropCounts;
 
@@ -138,10 +138,7 @@ fn shape_of(pipeline: &Pipeline) -> IngestShape {
     IngestShape {
         n_points: ing.n_points,
         colors: ing.color_topic.is_some() && ing.store_colors,
-        action: match ing.control {
-            Control::Absolute => ActionKind::Absolute,
-            Control::Relative => ActionKind::Relative,
-        },
+        action: ing.control,
     }
 }
 

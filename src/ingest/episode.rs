@@ -6,11 +6,9 @@ use super::IngestError;
 use super::frames::{FrameResult, Wanted, sample_frames};
 use super::roles::Roles;
 use super::scan::scan;
-use crate::action::{EeState, absolute_action, relative_action, state_vector};
-use crate::cloud::{
-    CropBox, DepthRange, Extrinsic, FpsConfig, FrameSampler, Intrinsics, PadPolicy,
-};
-use crate::config::{Control, Extrinsics, IngestConfig, TooFewPoints};
+use crate::action::{ActionKind, EeState, absolute_action, relative_action, state_vector};
+use crate::cloud::{CropBox, DepthRange, Extrinsic, FpsConfig, FrameSampler, Intrinsics};
+use crate::config::{Extrinsics, IngestConfig};
 use crate::dataset::FrameRecord;
 use crate::geometry::{Quat, Se3};
 use crate::sync::{
@@ -92,10 +90,7 @@ pub fn ingest_bag(
         FpsConfig {
             n_points: cfg.n_points,
             start: cfg.fps_start,
-            pad: match cfg.too_few_points {
-                TooFewPoints::Drop => PadPolicy::Drop,
-                TooFewPoints::Pad => PadPolicy::Pad,
-            },
+            pad: cfg.too_few_points,
         },
     )
     .map_err(|e| config_err(e.to_string()))?;
@@ -239,8 +234,8 @@ pub fn ingest_bag(
             }
         };
         let action = match cfg.control {
-            Control::Absolute => absolute_action(&target).to_vec(),
-            Control::Relative => relative_action(state, &target).to_vec(),
+            ActionKind::Absolute => absolute_action(&target).to_vec(),
+            ActionKind::Relative => relative_action(state, &target).to_vec(),
         };
         frames.push(FrameRecord {
             action,

@@ -12,7 +12,7 @@ use serde_json::{Number, Value};
 use super::Result;
 use super::query::{self, ColumnStatistics};
 use crate::canon::columns::COL_FLAGS;
-use crate::canon::stage::CANON_META_PATH;
+use crate::dataset::layout::CANON_META_PATH;
 use crate::dataset::schema::{leaf_and_shape, render_type};
 use crate::dataset::{Dataset, DatasetError};
 

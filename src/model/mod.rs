@@ -1,5 +1,6 @@
 //! burn modules: tensors in, tensors out (DESIGN.md "Code map"). Nothing here knows of Parquet,
-//! bags or datasets.
+//! bags, datasets or point-cloud frames: the canon stage's `vn` frame estimator, which feeds
+//! clouds and kNN into the network and makes frames of its output, is `canon::vn`.
 //!
 //! burn 0.22 tensors carry their backend at run time (`Tensor<D>` on a `Device`): every module
 //! here runs on any device (`Device::flex()` on the CPU, a GPU device behind a cargo feature),
@@ -8,21 +9,16 @@
 //! - [`vn`]: vector-neuron layers (linear, activation with a learned direction).
 //! - [`vn_graph`]: the kNN edge features of the rotation estimator.
 //! - [`vn_net`]: the paper's SO(3)-equivariant rotation estimator (encoder, regressor,
-//!   Gram–Schmidt).
+//!   Gram–Schmidt); the trainer's learned rotation uses it too.
+//! - [`tensors`]: host data <-> tensors, with the shape checks.
 //! - [`weights`]: weight provenance (SHA-256) and burnpack save / load.
-//! - [`vn_estimator`], [`vn_frame`]: the `vn` frame estimator of the canon stage on top of
-//!   [`vn_net`] (provisional home: it belongs in `canon::vn`).
 
 pub mod error;
 pub mod tensors;
 pub mod vn;
-pub mod vn_estimator;
-pub mod vn_frame;
 pub mod vn_graph;
 pub mod vn_net;
 pub mod weights;
 
 pub use error::ModelError;
-pub use vn_estimator::{Precision, VnFrameEstimator};
-pub use vn_frame::{VnOutput, frame_of};
 pub use vn_net::{VnEstimator, VnEstimatorConfig, gram_schmidt};

@@ -29,11 +29,7 @@ pub fn weights_sha256<M: Module>(module: &M) -> Result<String, ModelError> {
     if let Some(e) = v.error {
         return Err(e);
     }
-    Ok(v.sha
-        .finalize()
-        .iter()
-        .map(|b| format!("{b:02x}"))
-        .collect())
+    Ok(crate::hex::encode(&v.sha.finalize()))
 }
 
 struct Hasher {

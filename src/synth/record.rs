@@ -8,7 +8,7 @@ use sha2::{Digest, Sha256};
 
 use super::SynthError;
 use crate::bag::BagWriter;
-use crate::dataset::provenance::hex;
+use crate::hex;
 use crate::msg::RosMessage;
 
 /// Per-topic record of what was written.
@@ -104,8 +104,8 @@ impl<'s> Recorder<'s> {
                     let m = TopicManifest {
                         type_name: log.type_name,
                         count: log.count,
-                        cdr_sha256: hex(&log.cdr.finalize()),
-                        data_sha256: log.data.map(|h| hex(&h.finalize())),
+                        cdr_sha256: hex::encode(&log.cdr.finalize()),
+                        data_sha256: log.data.map(|h| hex::encode(&h.finalize())),
                     };
                     (name, m)
                 })

@@ -24,6 +24,7 @@ use canopy::canon::stage::{
     CanonEvent, CanonOptions, canonicalize_dataset, canonicalize_datasets, read_canon_meta,
 };
 use canopy::canon::translation::TranslationEstimator;
+use canopy::canon::vn::{Precision, VnFrameEstimator};
 use canopy::canon::{
     CanonError, CanonicalFrame, EstimateError, FrameEstimator, estimator_for, flags,
 };
@@ -40,7 +41,7 @@ use canopy::geometry::{
     mat3_transpose, matrix_from_axis_angle, rot6d_from_matrix, rz, vec3_add, vec3_max_abs_diff,
     vec3_sub,
 };
-use canopy::model::{Precision, VnEstimatorConfig, VnFrameEstimator};
+use canopy::model::VnEstimatorConfig;
 use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
@@ -620,7 +621,7 @@ fn knn_is_the_definition_on_every_path() {
         // Each row: the point itself or a duplicate at distance 0 first, distances non-decreasing.
         for i in 0..n {
             let row = &want[i * q..(i + 1) * q];
-            let d = |j: u16| canopy::canon::knn::dist2(&c[i], &c[usize::from(j)]);
+            let d = |j: u16| canopy::geometry::dist2(&c[i], &c[usize::from(j)]);
             assert_eq!(d(row[0]), 0.0);
             assert!(row.windows(2).all(|w| (d(w[0]), w[0]) < (d(w[1]), w[1])));
         }
@@ -657,7 +658,7 @@ fn knn_of_canonical_clouds_is_invariant() {
             for k in 0..q {
                 let (ja, jb) = (a[i * q + k], b[i * q + k]);
                 if ja != jb {
-                    let d = |j: u16| canopy::canon::knn::dist2(&cx[i], &cx[usize::from(j)]).sqrt();
+                    let d = |j: u16| canopy::geometry::dist2(&cx[i], &cx[usize::from(j)]).sqrt();
                     assert!(
                         (d(ja) - d(jb)).abs() < 1e-6,
                         "case {case} point {i}: {ja} vs {jb}"
@@ -1124,11 +1125,9 @@ fn canon_stage_writes_exactly_the_schema_and_the_values() {
         let canopy_meta = ds.canopy().unwrap();
         assert_eq!(canopy_meta.stage, "canon");
         assert_eq!(canopy_meta.config_hash, prov_hash);
-        assert!(
-            canopy_meta
-                .config
-                .contains(&format!("estimator = \"{}\"", est.name()))
-        );
+        // The key text holds the estimator as it describes itself.
+        let key: toml::Value = toml::from_str(&canopy_meta.config).unwrap();
+        assert_eq!(key["estimator"]["name"].as_str(), Some(est.name()));
         assert!(
             canopy_meta
                 .config

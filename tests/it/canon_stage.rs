@@ -197,3 +197,163 @@ fn a_damaged_part_is_recomputed_not_trusted() {
     }
     std::fs::remove_dir_all(&root).unwrap();
 }
+
+/// The part key is the computation (issue 9): every setting an estimator reads is in it, so
+/// changing one recomputes the parts, while changing nothing, or a `[canon]` setting the chosen
+/// estimator does not read, reuses them.
+#[test]
+fn changing_what_an_estimator_reads_recomputes_and_nothing_else_does() {
+    use canopy::canon::FrameEstimator;
+    use canopy::canon::none::NoneEstimator;
+    use canopy::canon::pca::PcaEstimator;
+    use canopy::canon::planar::{PlanarPcaEstimator, So2};
+    use canopy::canon::stage::{CanonOptions, canonicalize_dataset, read_canon_meta};
+    use canopy::canon::translation::TranslationEstimator;
+    use canopy::canon::vn::{Precision, VnFrameEstimator};
+    use canopy::config::{CanonConfig, Group};
+    use canopy::model::VnEstimatorConfig;
+
+    let root = temp_dir("canon", "key");
+    let mut pipeline = Pipeline::load(&repo("pipelines/sample.toml")).unwrap();
+    pipeline.ingest.color_topic = None;
+    let clouds = root.join("clouds");
+    ingest(&[repo("data_samples/bags/episode_000")], &pipeline, &clouds);
+    let canonical = root.join("canonical");
+    let base = pipeline.canon.clone();
+    // (computed, skipped) of one run with `cfg` and, if given, a caller-built estimator.
+    let run = |cfg: &CanonConfig, est: Option<&dyn FrameEstimator>| {
+        let opts = CanonOptions {
+            estimator: est,
+            ..CanonOptions::default()
+        };
+        let s = canonicalize_dataset(&clouds, &canonical, cfg, "", &opts, &mut |_| {}).unwrap();
+        assert_eq!(s.episodes, 1);
+        (s.computed, s.skipped)
+    };
+    const COMPUTED: (usize, usize) = (1, 0);
+    const SKIPPED: (usize, usize) = (0, 1);
+
+    // The pipeline's estimator (pca); then nothing changed.
+    assert_eq!(run(&base, None), COMPUTED);
+    assert_eq!(run(&base, None), SKIPPED);
+    // `[canon]` keys pca does not read.
+    let unread = CanonConfig {
+        vn_seed: 7,
+        vn_checkpoint: Some("no/such/checkpoint.bpk".into()),
+        ..base.clone()
+    };
+    assert_eq!(run(&unread, None), SKIPPED);
+    // The same estimator built by the caller is the same computation.
+    assert_eq!(run(&base, Some(&PcaEstimator::default())), SKIPPED);
+
+    // Every setting pca and the planar pca read, the SO(2) wrapper's and the wrapped one's.
+    let gap = PcaEstimator {
+        min_relative_gap: 2e-3,
+        ..PcaEstimator::default()
+    };
+    let skew = PcaEstimator {
+        min_skewness: 2e-3,
+        ..PcaEstimator::default()
+    };
+    let planar_gap = PlanarPcaEstimator {
+        min_relative_gap: 2e-3,
+        ..PlanarPcaEstimator::default()
+    };
+    let planar_skew = PlanarPcaEstimator {
+        min_skewness: 2e-3,
+        ..PlanarPcaEstimator::default()
+    };
+    let wrapped = So2::new(Box::new(PcaEstimator::default()));
+    let mut wrapped_steeper = So2::new(Box::new(PcaEstimator::default()));
+    wrapped_steeper.min_horizontal = 0.1;
+    let wrapped_gap = So2::new(Box::new(gap));
+    let changed: [(&str, &dyn FrameEstimator); 7] = [
+        ("pca min_relative_gap", &gap),
+        ("pca min_skewness", &skew),
+        ("pca-xy min_relative_gap", &planar_gap),
+        ("pca-xy min_skewness", &planar_skew),
+        ("pca+so2", &wrapped),
+        ("pca+so2 min_horizontal", &wrapped_steeper),
+        ("pca+so2 inner min_relative_gap", &wrapped_gap),
+    ];
+    for (what, est) in changed {
+        assert_eq!(run(&base, Some(est)), COMPUTED, "{what}");
+        assert_eq!(run(&base, Some(est)), SKIPPED, "{what} again");
+    }
+    // Config keys that change the computation: the group (pca -> pca-xy), q, the estimator.
+    let so2 = CanonConfig {
+        group: Group::So2,
+        ..base.clone()
+    };
+    assert_eq!(run(&so2, None), COMPUTED);
+    assert_eq!(run(&base, Some(&planar_gap)), SKIPPED, "pca-xy as before");
+    let q8 = CanonConfig {
+        knn: 8,
+        ..base.clone()
+    };
+    assert_eq!(run(&q8, None), COMPUTED);
+    assert_eq!(run(&base, Some(&NoneEstimator)), COMPUTED);
+    assert_eq!(run(&base, Some(&TranslationEstimator)), COMPUTED);
+    // Back to the first computation: its part is still there.
+    assert_eq!(run(&base, None), SKIPPED);
+
+    // vn: its weights (the seed only through them), architecture and precision.
+    let vn = |cfg: VnEstimatorConfig, seed: u64, precision: Precision| {
+        VnFrameEstimator::seeded(cfg, seed, precision).unwrap()
+    };
+    let arch = VnEstimatorConfig::default();
+    let vn_cfg = CanonConfig {
+        estimator: canopy::config::Estimator::Vn,
+        ..base.clone()
+    };
+    let seeded = vn(arch, 1, Precision::F64);
+    assert_eq!(run(&vn_cfg, Some(&seeded)), COMPUTED);
+    assert_eq!(
+        read_canon_meta(&canonical)
+            .unwrap()
+            .weights_sha256
+            .as_deref(),
+        Some(seeded.weights_sha256())
+    );
+    assert_eq!(run(&vn_cfg, Some(&vn(arch, 1, Precision::F64))), SKIPPED);
+    // The batch size does not change outputs (`vn::outputs_do_not_depend_on_the_batch`).
+    let batched = vn(arch, 1, Precision::F64).with_max_batch(1);
+    assert_eq!(run(&vn_cfg, Some(&batched)), SKIPPED);
+    // `vn_seed` is read by whoever builds the weights, not by the estimator: the same weights
+    // under another `vn_seed` value are the same computation.
+    let other_seed_key = CanonConfig {
+        vn_seed: 99,
+        ..vn_cfg.clone()
+    };
+    assert_eq!(run(&other_seed_key, Some(&seeded)), SKIPPED);
+    let changed_vn = [
+        ("weights (seed 2)", vn(arch, 2, Precision::F64)),
+        (
+            "hidden",
+            vn(VnEstimatorConfig { hidden: 16, ..arch }, 1, Precision::F64),
+        ),
+        (
+            "layers",
+            vn(VnEstimatorConfig { layers: 2, ..arch }, 1, Precision::F64),
+        ),
+        (
+            "k",
+            vn(VnEstimatorConfig { k: 8, ..arch }, 1, Precision::F64),
+        ),
+        ("precision", vn(arch, 1, Precision::F32)),
+    ];
+    for (what, est) in &changed_vn {
+        assert_eq!(run(&vn_cfg, Some(est)), COMPUTED, "vn {what}");
+    }
+    let vn_so2 = So2::new(Box::new(vn(arch, 1, Precision::F64)));
+    assert_eq!(run(&vn_cfg, Some(&vn_so2)), COMPUTED, "vn+so2");
+    assert_eq!(
+        read_canon_meta(&canonical)
+            .unwrap()
+            .weights_sha256
+            .as_deref(),
+        Some(seeded.weights_sha256()),
+        "the wrapper records the weights it runs"
+    );
+    std::fs::remove_dir_all(&root).unwrap();
+}

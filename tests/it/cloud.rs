@@ -5,9 +5,9 @@ use std::path::PathBuf;
 use canopy::cloud::{
     CameraPoints, CloudError, CropBox, Deprojector, Depth, DepthRange, Extrinsic, FpsConfig,
     FrameSampler, Intrinsics, PadPolicy, crop_and_sample, deproject, fps, fps_reference,
-    fps_reference_with_stats, fps_with_stats, pad_cyclic, sample_indices, sq_dist,
-    transform_and_crop,
+    fps_reference_with_stats, fps_with_stats, pad_cyclic, sample_indices, transform_and_crop,
 };
+use canopy::geometry::dist2;
 use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
@@ -28,7 +28,7 @@ fn check_definition(points: &[[f32; 3]], picks: &[u32], start: usize) {
             }
             let d = picks[..k]
                 .iter()
-                .map(|&s| sq_dist(q, points[s as usize]))
+                .map(|&s| dist2(&q, &points[s as usize]))
                 .fold(f64::INFINITY, f64::min);
             if d > best.0 {
                 best = (d, j);
@@ -65,7 +65,7 @@ fn fps_distance_sums_x_then_y_then_z() {
     let (fa, fb, fc) = (f64::from(a), f64::from(b), f64::from(c));
     assert!((fa * fa + fb * fb) + fc * fc < (fc * fc + fb * fb) + fa * fa);
     let pts = [[0.0, 0.0, 0.0], [a, b, c], [c, b, a]];
-    assert_eq!(sq_dist(pts[1], pts[0]), (fa * fa + fb * fb) + fc * fc);
+    assert_eq!(dist2(&pts[1], &pts[0]), (fa * fa + fb * fb) + fc * fc);
     assert_eq!(fps_reference(&pts, 2, 0).unwrap(), vec![0, 2]);
     assert_eq!(fps(&pts, 2, 0).unwrap(), vec![0, 2]);
 }

@@ -1,6 +1,8 @@
 //! Pipeline files: the committed ones parse; every kind of mistake is an error naming its key.
 
-use canopy::config::{Control, Estimator, Extrinsics, Pipeline, TooFewPoints};
+use canopy::action::ActionKind;
+use canopy::cloud::PadPolicy;
+use canopy::config::{Estimator, Extrinsics, Pipeline};
 use std::path::Path;
 
 const MINIMAL: &str = r#"
@@ -41,12 +43,12 @@ fn committed_pipelines_parse() {
 fn defaults_are_the_documented_ones() {
     let p = parse(MINIMAL).unwrap();
     let i = &p.ingest;
-    assert_eq!(i.control, Control::Absolute);
+    assert_eq!(i.control, ActionKind::Absolute);
     assert_eq!(i.rate_hz, 10.0);
     assert_eq!(i.depth_scale, 1000.0);
     assert_eq!(i.n_points, 1024);
     assert_eq!(i.fps_start, 0);
-    assert_eq!(i.too_few_points, TooFewPoints::Drop);
+    assert_eq!(i.too_few_points, PadPolicy::Drop);
     assert_eq!(i.extrinsics, Extrinsics::Fixed);
     assert_eq!(p.canon.estimator, Estimator::Pca);
     assert_eq!(p.canon.knn, 10);

@@ -5,7 +5,8 @@ use crate::support::{repo, temp_dir};
 use std::collections::BTreeSet;
 use std::path::Path;
 
-use canopy::config::{Control, Pipeline};
+use canopy::action::ActionKind;
+use canopy::config::Pipeline;
 use canopy::dataset::Dataset;
 use canopy::geometry::{Quat, matrix_from_rot6d};
 use canopy::ingest::{
@@ -134,7 +135,7 @@ fn real_frames_equal_the_open3d_reference() {
 fn sample_bags_convert_and_match_the_script() {
     let out = temp_dir("ingest", "samples");
     let mut pipeline = Pipeline::load(&repo("pipelines/sample.toml")).unwrap();
-    assert_eq!(pipeline.ingest.control, Control::Absolute);
+    assert_eq!(pipeline.ingest.control, ActionKind::Absolute);
     pipeline.run.inputs = vec![repo("data_samples/bags")];
     let bags = discover_inputs(&pipeline.run.inputs).unwrap();
     assert_eq!(bags.len(), 4, "{bags:?}");
@@ -270,7 +271,7 @@ fn a_broken_bag_fails_alone() {
 #[test]
 fn relative_actions_compose_to_the_next_state() {
     let mut pipeline = Pipeline::load(&repo("pipelines/sample.toml")).unwrap();
-    pipeline.ingest.control = Control::Relative;
+    pipeline.ingest.control = ActionKind::Relative;
     let ep = ingest_bag(
         &repo("data_samples/bags/episode_000"),
         &pipeline.ingest,

@@ -3,6 +3,7 @@
 mod bag;
 mod canon;
 mod canon_stage;
+mod cli;
 mod cloud;
 mod config;
 mod dataset;

@@ -5,6 +5,8 @@
 use burn::module::{Module, ModuleVisitor, Param};
 use burn::tensor::{DType, Device, Gradients, Int, Tensor, TensorData};
 use canopy::canon::knn::knn;
+use canopy::canon::vn::frame::KNN_TIE_GAP;
+use canopy::canon::vn::{Precision, VnFrameEstimator, VnOutput, frame_of};
 use canopy::canon::{EstimateError, FrameEstimator, flags};
 use canopy::geometry::sample::random_rotation;
 use canopy::geometry::{
@@ -14,11 +16,7 @@ use canopy::geometry::{
 use canopy::model::tensors::{
     neighbors_tensor, points_tensor, points_tensor_f64, read_f32, read_f64,
 };
-use canopy::model::vn_frame::KNN_TIE_GAP;
-use canopy::model::{
-    ModelError, Precision, VnEstimator, VnEstimatorConfig, VnFrameEstimator, VnOutput, frame_of,
-    gram_schmidt, weights,
-};
+use canopy::model::{ModelError, VnEstimator, VnEstimatorConfig, gram_schmidt, weights};
 use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
@@ -853,5 +851,48 @@ fn conditioning_predictors() {
         rows.len() > 900 && over > 0,
         "{} cases, {over} over 1e-5",
         rows.len()
+    );
+}
+
+/// Each cloud's output is the same, bit for bit, whatever batch it runs in, in f64 and in f32:
+/// why the batch size is not part of `vn`'s description (the canon part key), and why the canon
+/// stage's rows do not depend on its thread count or batch size.
+#[test]
+fn outputs_do_not_depend_on_the_batch() {
+    let mut rng = ChaCha8Rng::seed_from_u64(0x5eed_0b47);
+    // Two sizes, interleaved as runs of 3 and 5, so that batches split runs differently.
+    let clouds: Vec<Vec<[f32; 3]>> = (0..16)
+        .map(|i| random_cloud(&mut rng, if (i / 3) % 2 == 0 { N } else { N / 2 }))
+        .collect();
+    let refs = slices(&clouds);
+    for precision in [Precision::F64, Precision::F32] {
+        let one = frozen(precision).with_max_batch(1).outputs(&refs).unwrap();
+        assert_eq!(one.len(), clouds.len());
+        for batch in [2, 4, 16] {
+            let est = frozen(precision).with_max_batch(batch);
+            assert_eq!(
+                est.outputs(&refs).unwrap(),
+                one,
+                "{precision:?}, batch {batch}"
+            );
+            // Cloud by cloud, as the canon stage's smallest batches call it.
+            let single: Vec<_> = refs
+                .iter()
+                .flat_map(|c| est.outputs(&[c]).unwrap())
+                .collect();
+            assert_eq!(single, one, "{precision:?}, one cloud per call");
+        }
+        // The description names what changes outputs, and not the batch.
+        let d = frozen(precision).describe();
+        assert_eq!(d, frozen(precision).with_max_batch(16).describe());
+        assert_eq!(d.name, "vn");
+        assert_eq!(
+            d.weights_sha256.as_deref(),
+            Some(frozen(precision).weights_sha256())
+        );
+    }
+    assert_ne!(
+        frozen(Precision::F64).describe(),
+        frozen(Precision::F32).describe()
     );
 }

@@ -40,14 +40,8 @@ pub enum KnnError {
     Tree(String),
 }
 
-/// The f64 squared distance of the definition.
-#[inline]
-pub fn dist2(a: &[f32; 3], b: &[f32; 3]) -> f64 {
-    let dx = f64::from(a[0]) - f64::from(b[0]);
-    let dy = f64::from(a[1]) - f64::from(b[1]);
-    let dz = f64::from(a[2]) - f64::from(b[2]);
-    dx * dx + dy * dy + dz * dz
-}
+// The f64 squared distance of the definition (the one FPS uses too).
+use crate::geometry::dist2;
 
 /// Clouds up to this size take [`knn_chunks`] (each query tests every chunk's box: O(N / 16)),
 /// larger ones the kd-tree.

@@ -4,7 +4,7 @@
 //! Per cloud: mean and decentred points in f64; kNN of the cloud (`canon::knn`: the point
 //! itself included, ordered by (f64 distance, index); distances do not depend on the
 //! decentring), k + 1 deep to see near-ties; one batched forward pass for the two vectors;
-//! Gram–Schmidt and flags on the host in f64 ([`super::vn_frame`]).
+//! Gram–Schmidt and flags on the host in f64 ([`frame`]).
 //!
 //! Precision: the forward pass runs in f64 by default. The global feature is a mean over the
 //! points of equivariant vectors that largely cancel (the decentred cloud's linear part
@@ -13,21 +13,23 @@
 //! |R(Qx+b) - Q R(x)| median 3.6e-5 with an f32 pass, 5.5e-6 with an f64 pass (what remains
 //! is the f32 rounding of the clouds themselves). [`Precision::F32`] is there for speed.
 //!
-//! (Provisional home: this belongs in `canon::vn`; it lives here until `canon/mod.rs` declares
-//! that module.)
+//! The network itself (tensors in, tensors out) is `model::vn_net`; this module is what the
+//! canon stage needs around it: clouds, kNN, frames and flags.
+
+pub mod frame;
 
 use std::path::Path;
 
 use burn::tensor::{DType, Device};
 
-use crate::canon::knn::{KnnError, dist2, knn};
-use crate::canon::{CanonicalFrame, EstimateError, FrameEstimator};
-use crate::geometry::Vec3;
+use super::estimator::{CanonicalFrame, Description, EstimateError, FrameEstimator};
+use super::knn::{KnnError, knn};
+use crate::geometry::{Vec3, dist2};
+use crate::model::tensors::{neighbors_tensor, points_tensor_f64, read_f64};
+use crate::model::weights::{load_file, weights_sha256};
+use crate::model::{ModelError, VnEstimator, VnEstimatorConfig};
 
-use super::tensors::{neighbors_tensor, points_tensor_f64, read_f64};
-use super::vn_frame::{VnOutput, frame_of};
-use super::weights::{load_file, weights_sha256};
-use super::{ModelError, VnEstimator, VnEstimatorConfig};
+pub use frame::{VnOutput, frame_of};
 
 /// Clouds per forward pass. On the CPU small batches are fastest (the first layer's
 /// activations, `B * N * k * 3 * hidden` floats = 2.9 MB per 256-point cloud in f64, stay in
@@ -47,6 +49,15 @@ impl Precision {
             Precision::F32 => DType::F32,
             Precision::F64 => DType::F64,
         }
+    }
+}
+
+/// The name of a forward pass's float type in the estimator's description.
+fn dtype_name(dtype: DType) -> String {
+    match dtype {
+        DType::F64 => "f64".into(),
+        DType::F32 => "f32".into(),
+        other => format!("{other:?}").to_lowercase(),
     }
 }
 
@@ -103,7 +114,7 @@ impl VnFrameEstimator {
         self
     }
 
-    /// Hex SHA-256 of the weights (`model::weights::weights_sha256`).
+    /// Hex SHA-256 of the weights ([`crate::model::weights::weights_sha256`]).
     pub fn weights_sha256(&self) -> &str {
         &self.sha256
     }
@@ -265,6 +276,20 @@ fn neighbors_and_gap(cloud: &[[f32; 3]], k: usize) -> Result<(Vec<u16>, f64), Es
 impl FrameEstimator for VnFrameEstimator {
     fn name(&self) -> &str {
         "vn"
+    }
+
+    /// The weights' hash, the architecture (`hidden`, `layers`, `k`) and the forward pass's
+    /// float type. Not the batch size: runs of clouds are computed independently (each cloud's
+    /// output is bit for bit the same in any batch, `tests/it/vn.rs`), and not the seed or the
+    /// checkpoint's path, which only choose the weights the hash already names.
+    fn describe(&self) -> Description {
+        let c = self.config();
+        Description::new(self.name())
+            .with_weights(&self.sha256)
+            .with("hidden", c.hidden)
+            .with("layers", c.layers)
+            .with("k", c.k)
+            .with("dtype", dtype_name(self.dtype))
     }
 
     fn estimate(&self, clouds: &[&[[f32; 3]]]) -> Result<Vec<CanonicalFrame>, EstimateError> {

@@ -11,7 +11,7 @@
 //! - a tiny or near-parallel pair (r1, r2): Gram–Schmidt divides rounding by |r1| and by
 //!   sin(r1, r2).
 
-use crate::canon::{CanonicalFrame, flags};
+use crate::canon::estimator::{CanonicalFrame, flags};
 use crate::geometry::{Vec3, cross, gram_schmidt_columns, identity, norm};
 
 /// Below this norm a vector counts as zero (`F.normalize`'s epsilon in the official code).
