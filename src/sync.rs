@@ -1,8 +1,8 @@
-//! Time alignment (DESIGN.md, "Input contract: Time alignment"): the reference clock of depth
+//! Time alignment (ARCHITECTURE.md, "Input contract: Time alignment"): the reference clock of depth
 //! ticks, as-of joins of the other streams, pose interpolation and drop counts. Pure logic on
 //! stamps and values: it knows no bag, message or cloud type.
 //!
-//! Decisions where DESIGN.md is silent:
+//! Decisions where ARCHITECTURE.md is silent:
 //! - All times are integer nanoseconds (`i64`, as ROS stamps). Tick times are
 //!   t_k = t_0 + round(k * 1e9 / rate_hz) ns ([`tick_offset_ns`]); the window of tick k is
 //!   (t_{k-1}, t_k], so a stamp exactly on t_k belongs to tick k.

@@ -1,4 +1,4 @@
-//! A `/tf_static` + `/tf` buffer: the camera extrinsic when `extrinsics = "tf"` (DESIGN.md,
+//! A `/tf_static` + `/tf` buffer: the camera extrinsic when `extrinsics = "tf"` (ARCHITECTURE.md,
 //! "Input contract: Extrinsics"). Pure logic on frame names, stamps and poses.
 //!
 //! Conventions and decisions:

@@ -1,12 +1,10 @@
 //! `canopy-canon --pipeline P.toml [-o OUT] [DATASET...]`: clouds dataset(s) -> canonical dataset.
 
-#[path = "../cli/mod.rs"]
-mod cli;
-
 use std::path::PathBuf;
 use std::process::ExitCode;
 
 use anyhow::Context;
+use canopy::cli::{self, Stage};
 use clap::Parser;
 
 #[derive(Parser)]
@@ -51,7 +49,7 @@ fn real_main() -> anyhow::Result<()> {
     let pipeline = canopy::config::Pipeline::load(&args.pipeline)
         .with_context(|| format!("loading {}", args.pipeline.display()))?;
     let inputs = if args.inputs.is_empty() {
-        vec![cli::stages::stage_dir(&pipeline, "ingest")]
+        vec![Stage::Ingest.dir(&pipeline)]
     } else {
         args.inputs
     };
@@ -59,19 +57,19 @@ fn real_main() -> anyhow::Result<()> {
     let cache_dir = args.cache_dir.or_else(|| {
         args.out
             .is_none()
-            .then(|| cli::stages::stage_cache_dir(&pipeline, "canon"))
+            .then(|| Stage::Canon.cache_dir(&pipeline))
             .flatten()
     });
-    let out = args
-        .out
-        .unwrap_or_else(|| cli::stages::stage_dir(&pipeline, "canon"));
-    cli::canon::run(&cli::canon::CanonArgs {
+    let out = args.out.unwrap_or_else(|| Stage::Canon.dir(&pipeline));
+    let summary = cli::canon::run(&cli::canon::CanonArgs {
         pipeline_text: pipeline.resolved_toml()?,
         pipeline,
         inputs,
-        out,
+        out: out.clone(),
         cache_dir,
         prune: args.prune,
         quiet: args.quiet,
-    })
+    })?;
+    print!("{}", cli::canon::report(&summary, &out));
+    Ok(())
 }

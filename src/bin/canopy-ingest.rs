@@ -1,12 +1,10 @@
 //! `canopy-ingest --pipeline P.toml -o OUT [INPUT...]`: ROS 2 RGB-D bags -> clouds dataset.
 
-#[path = "../cli/mod.rs"]
-mod cli;
-
 use std::path::PathBuf;
 use std::process::ExitCode;
 
 use anyhow::Context;
+use canopy::cli::{self, Stage};
 use clap::Parser;
 
 #[derive(Parser)]
@@ -66,25 +64,25 @@ fn real_main() -> anyhow::Result<bool> {
     let cache_dir = args.cache_dir.or_else(|| {
         args.out
             .is_none()
-            .then(|| cli::stages::stage_cache_dir(&pipeline, "ingest"))
+            .then(|| Stage::Ingest.cache_dir(&pipeline))
             .flatten()
     });
-    let out = args
-        .out
-        .unwrap_or_else(|| cli::stages::stage_dir(&pipeline, "ingest"));
+    let out = args.out.unwrap_or_else(|| Stage::Ingest.dir(&pipeline));
     let shard = args
         .shard
         .as_deref()
         .map(cli::ingest::parse_shard)
         .transpose()?;
-    cli::ingest::run(&cli::ingest::IngestArgs {
+    let summary = cli::ingest::run(&cli::ingest::IngestArgs {
         pipeline,
         inputs,
-        out,
+        out: out.clone(),
         cache_dir,
         prune: args.prune,
         jobs: args.jobs.unwrap_or_else(cli::stages::default_jobs),
         shard,
         quiet: args.quiet,
-    })
+    })?;
+    print!("{}", cli::ingest::report(&summary, &out));
+    Ok(summary.failed() == 0)
 }

@@ -1,7 +1,7 @@
 //! Depth image -> camera-frame points (REP-103 optical frame: x right, y down, z forward), in
 //! row-major pixel order, each with its pixel index `v * width + u` (for the colour lookup).
 //!
-//! Fixed f32 arithmetic (DESIGN.md): `z = f32(raw) / f32(depth_scale)` for u16 depth (f32 depth is
+//! Fixed f32 arithmetic (ARCHITECTURE.md): `z = f32(raw) / f32(depth_scale)` for u16 depth (f32 depth is
 //! metres as is), `x = xs[u] * z`, `y = ys[v] * z` with the tables of [`RayTables`].
 
 use super::error::CloudError;

@@ -1,4 +1,4 @@
-//! Pinhole intrinsics and the per-column / per-row ray tables of DESIGN.md's fixed arithmetic:
+//! Pinhole intrinsics and the per-column / per-row ray tables of ARCHITECTURE.md's fixed arithmetic:
 //! `xs[u] = (f32(u) - f32(cx)) / f32(fx)`, `ys[v] = (f32(v) - f32(cy)) / f32(fy)`.
 
 use super::error::CloudError;

@@ -5,7 +5,7 @@
 //! ```text
 //! OUT/
 //!   data/chunk-000/file-000.parquet ...                       whole episodes per file
-//!   meta/info.json  meta/stats.json  meta/tasks.parquet  meta/canopy.json
+//!   meta/info.json  meta/stats.json  meta/tasks.parquet  meta/canopy.json  (meta/canon.json)
 //!   meta/episodes/chunk-000/file-000.parquet ...              episode rows, split as data is
 //! OUT.cache/                                                  (or --cache-dir / [run] cache_dir)
 //!   parts/<input-sha256[..16]>-<config-hash[..16]>.parquet    one per input (unit of work)
@@ -40,6 +40,8 @@ pub const INFO_PATH: &str = "meta/info.json";
 pub const STATS_PATH: &str = "meta/stats.json";
 pub const TASKS_PATH: &str = "meta/tasks.parquet";
 pub const CANOPY_META_PATH: &str = "meta/canopy.json";
+/// The canon stage's record of a canonical dataset (`canon::stage::CanonMeta`).
+pub const CANON_META_PATH: &str = "meta/canon.json";
 /// The episodes table's directory: `chunk-CCC/file-FFF.parquet` under it, numbered as data
 /// files are ([`FileId::episodes_path`]).
 pub const EPISODES_DIR: &str = "meta/episodes";

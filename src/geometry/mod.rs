@@ -1,7 +1,7 @@
 //! The geometry core: rotations and rigid transforms in f64, shared by every stage. Depends on
 //! nothing else in the crate (std, and `rand` for [`sample`]).
 //!
-//! Conventions (DESIGN.md, "Geometry conventions"):
+//! Conventions (ARCHITECTURE.md, "Geometry conventions"):
 //! - [`Vec3`] / [`Mat3`] are plain arrays, matrices row-major (`m[row][col]`).
 //! - A pose [`Se3`] maps `p' = R p + t`; as a 4x4 matrix `[[R, t], [0, 0, 0, 1]]`.
 //! - Quaternions [`Quat`] are (x, y, z, w) as ROS stores them, Hamilton product, stored with
@@ -14,6 +14,7 @@
 
 mod axis_angle;
 mod convert;
+mod distance;
 mod error;
 mod gram_schmidt;
 mod mat;
@@ -28,6 +29,7 @@ pub use axis_angle::{
     axis_angle_from_matrix, matrix_from_axis_angle, rotation_angle, rotation_distance,
 };
 pub use convert::{mat3_from_f32, mat3_to_f32, vec3_from_f32, vec3_to_f32};
+pub use distance::dist2;
 pub use error::GeometryError;
 pub use gram_schmidt::gram_schmidt_columns;
 pub use mat::{

@@ -11,10 +11,10 @@ use std::time::Instant;
 
 use super::error::panic_text;
 use super::{IngestError, IngestPlan};
-use crate::config::{Control, Pipeline};
+use crate::config::Pipeline;
 use crate::dataset::{
-    ActionKind, Cache, EpisodeRecord, FinalizeOptions, IngestShape, PartKey, PartSelection,
-    Provenance, PruneSummary, SourceInfo, finalize, part_exists, write_ingest_part,
+    Cache, EpisodeRecord, FinalizeOptions, IngestShape, PartKey, PartSelection, Provenance,
+    PruneSummary, SourceInfo, finalize, part_exists, write_ingest_part,
 };
 use crate::sync::DropCounts;
 
@@ -173,10 +173,7 @@ fn shape_of(pipeline: &Pipeline) -> IngestShape {
     IngestShape {
         n_points: ing.n_points,
         colors: ing.color_topic.is_some() && ing.store_colors,
-        action: match ing.control {
-            Control::Absolute => ActionKind::Absolute,
-            Control::Relative => ActionKind::Relative,
-        },
+        action: ing.control,
     }
 }
 

@@ -1,4 +1,4 @@
-//! One bag -> one episode (DESIGN.md "Time alignment", "Actions", "Extrinsics"), in steps:
+//! One bag -> one episode (ARCHITECTURE.md "Time alignment", "Actions", "Extrinsics"), in steps:
 //! open and resolve the roles, pass 1 ([`scan`]), the camera the bag brings, the ticks, each
 //! tick's inputs, pass 2 ([`sample_frames`]), the kept clouds, their actions.
 
@@ -9,10 +9,11 @@ use super::frames::{FrameResult, Wanted, sample_frames};
 use super::plan::{ExtrinsicSource, IngestPlan, extrinsic_of};
 use super::roles::Roles;
 use super::scan::{Scan, scan};
+use crate::action::ActionKind;
 use crate::action::{EeState, absolute_action, relative_action, state_vector};
 use crate::bag::{Layout, message_of_topic};
 use crate::cloud::Intrinsics;
-use crate::config::{Control, IngestConfig};
+use crate::config::IngestConfig;
 use crate::dataset::FrameRecord;
 use crate::geometry::Se3;
 use crate::sync::{
@@ -295,7 +296,7 @@ fn keep_clouds(
 
 /// Each kept frame's action: from its commanded pose, else from the next kept frame's state
 /// (the last frame then has none and is dropped).
-fn with_actions(kept: Vec<Kept>, control: Control, drops: &mut DropCounts) -> Vec<FrameRecord> {
+fn with_actions(kept: Vec<Kept>, control: ActionKind, drops: &mut DropCounts) -> Vec<FrameRecord> {
     let next_states: Vec<EeState> = kept.iter().skip(1).map(|k| k.state).collect();
     let mut frames = Vec::with_capacity(kept.len());
     for (i, k) in kept.into_iter().enumerate() {
@@ -312,8 +313,8 @@ fn with_actions(kept: Vec<Kept>, control: Control, drops: &mut DropCounts) -> Ve
             }
         };
         let action = match control {
-            Control::Absolute => absolute_action(&target).to_vec(),
-            Control::Relative => relative_action(&k.state, &target).to_vec(),
+            ActionKind::Absolute => absolute_action(&target).to_vec(),
+            ActionKind::Relative => relative_action(&k.state, &target).to_vec(),
         };
         frames.push(FrameRecord { action, ..k.record });
     }

@@ -7,10 +7,8 @@
 //! conversions into checked types, so a config built in code meets the same rules.
 
 use super::IngestError;
-use crate::cloud::{
-    CropBox, DepthRange, Extrinsic, FpsConfig, FrameSampler, Intrinsics, PadPolicy,
-};
-use crate::config::{Extrinsics, IngestConfig, TooFewPoints};
+use crate::cloud::{CropBox, DepthRange, Extrinsic, FpsConfig, FrameSampler, Intrinsics};
+use crate::config::{Extrinsics, IngestConfig};
 use crate::geometry::{Quat, Se3};
 use crate::sync::{SyncParams, TickRate};
 
@@ -71,13 +69,6 @@ pub(crate) fn extrinsic_of(pose: &Se3) -> Result<Extrinsic, crate::cloud::CloudE
     Extrinsic::new(pose.rotation, pose.translation)
 }
 
-fn pad_policy(p: TooFewPoints) -> PadPolicy {
-    match p {
-        TooFewPoints::Drop => PadPolicy::Drop,
-        TooFewPoints::Pad => PadPolicy::Pad,
-    }
-}
-
 impl IngestPlan {
     /// Checks and converts what the `[ingest]` section fixes; errors name the key.
     pub fn new(cfg: &IngestConfig) -> Result<IngestPlan, IngestError> {
@@ -122,7 +113,7 @@ impl IngestPlan {
             fps: FpsConfig {
                 n_points: cfg.n_points,
                 start: cfg.fps_start,
-                pad: pad_policy(cfg.too_few_points),
+                pad: cfg.too_few_points,
             },
             extrinsic,
         })

@@ -1,5 +1,5 @@
 //! Which bag topic plays which role, with its message type checked against what the role
-//! accepts (DESIGN.md "Input contract").
+//! accepts (ARCHITECTURE.md "Input contract").
 
 use std::path::Path;
 

@@ -1,4 +1,4 @@
-//! Looking at a dataset (DESIGN.md "Users and their jobs" 2): a text / JSON summary
+//! Looking at a dataset (ARCHITECTURE.md "Users and their jobs" 2): a text / JSON summary
 //! ([`stats`], its numbers computed by polars in [`query`]), SQL over the dataset's tables
 //! ([`query::sql`]) and a picture of one episode's clouds, raw beside canonical, in top and side
 //! views ([`figure`], drawn by the tiny rasterizer in [`render`]).

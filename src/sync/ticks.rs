@@ -94,7 +94,7 @@ fn tick_of_offset(d: i128, rate_hz: f64) -> u64 {
     k
 }
 
-/// The tick rule of DESIGN.md ("Time alignment"), for depth stamps in stream order.
+/// The tick rule of ARCHITECTURE.md ("Time alignment"), for depth stamps in stream order.
 ///
 /// - t_0 is the EARLIEST stamp (the first one of a time-ordered stream; an unsorted stream does
 ///   not move t_0 to a later frame), t_k = t_0 + `tick_offset_ns(k)`.

@@ -13,8 +13,8 @@ use super::record::{Manifest, Recorder};
 use super::streams::{Publish, Rates, timeline};
 use super::{SynthError, topics};
 use crate::bag::BagWriter;
-use crate::dataset::provenance::hex;
 use crate::geometry::Se3;
+use crate::hex;
 use crate::msg::{CameraInfo, Image, JointState, PoseStamped, TfMessage, image::pack_u16};
 
 /// Everything about a synthetic recording except the episode's layout.
@@ -165,7 +165,7 @@ pub fn write_episode(
                             "16UC1",
                             cam.width * 2,
                             pack_u16(&frame.depth, false),
-                            hex(&h.finalize()),
+                            hex::encode(&h.finalize()),
                             frame.depth.iter().map(|&v| u64::from(v)).sum::<u64>(),
                         )
                     } else {
@@ -174,7 +174,7 @@ pub fn write_episode(
                             "rgb8",
                             cam.width * 3,
                             frame.rgb.clone(),
-                            hex(&Sha256::digest(&frame.rgb)),
+                            hex::encode(&Sha256::digest(&frame.rgb)),
                             frame.rgb.iter().map(|&v| u64::from(v)).sum::<u64>(),
                         )
                     };

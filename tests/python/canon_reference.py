@@ -8,7 +8,7 @@ or by hand:
     /tmp/canon-venv/bin/python tests/python/canon_reference.py CLOUDS.f32 FRAMES POINTS Q OUT_PREFIX
 
 CLOUDS.f32 holds FRAMES x POINTS x 3 little-endian float32 (metres). For every cloud, the same
-definition as canopy (src/canon/pca.rs, DESIGN.md "Canonicalization"):
+definition as canopy (src/canon/pca.rs, ARCHITECTURE.md "Canonicalization"):
     mean = the f64 mean of the f32 points; x_de = x - mean (f64);
     C = x_de^T x_de; numpy.linalg.eigh(C) -> eigenvalues ascending: v1 = the last column, v2 the one
     before; each signed so that sum((x_de . v)^3) > 0; R = [u1, u2, u1 x u2] with u1 = v1 / |v1|,

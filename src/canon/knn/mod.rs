@@ -1,6 +1,6 @@
 //! k nearest neighbours of every point of a (canonical) cloud, for the encoder's local features.
 //!
-//! Definition (DESIGN.md "Canonicalization"): for point i, the `q` indices j (the point itself
+//! Definition (ARCHITECTURE.md "Canonicalization"): for point i, the `q` indices j (the point itself
 //! included) with the smallest `d(i, j) = dx² + dy² + dz²`, computed in f64 from the f32
 //! coordinates in that order of summation ([`dist2`]), ties broken by the lower index; listed in
 //! increasing (d, j). A duplicate point at a lower index therefore comes before the point itself.
@@ -38,14 +38,8 @@ pub enum KnnError {
     Tree(String),
 }
 
-/// The f64 squared distance of the definition.
-#[inline]
-pub fn dist2(a: &[f32; 3], b: &[f32; 3]) -> f64 {
-    let dx = f64::from(a[0]) - f64::from(b[0]);
-    let dy = f64::from(a[1]) - f64::from(b[1]);
-    let dz = f64::from(a[2]) - f64::from(b[2]);
-    dx * dx + dy * dy + dz * dz
-}
+// The f64 squared distance of the definition (the one FPS uses too).
+use crate::geometry::dist2;
 
 /// Clouds up to this size take [`knn_chunks`] (each query tests every chunk's box: O(N / 16)),
 /// larger ones the kd-tree.

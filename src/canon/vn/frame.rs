@@ -7,11 +7,11 @@
 //! - a kNN near-tie: when a point's k-th and (k+1)-th neighbours are at almost the same
 //!   distance, rounding can swap them, and one swapped neighbour moves a seeded network's frame
 //!   by up to 4e-2 (measured). Flagged below [`KNN_TIE_GAP`], the swap allowance of
-//!   DESIGN.md for the stored neighbours;
+//!   ARCHITECTURE.md for the stored neighbours;
 //! - a tiny or near-parallel pair (r1, r2): Gram–Schmidt divides rounding by |r1| and by
 //!   sin(r1, r2).
 
-use crate::canon::{CanonicalFrame, flags};
+use crate::canon::estimator::{CanonicalFrame, flags};
 use crate::geometry::{Vec3, cross, gram_schmidt_columns, identity, norm};
 
 /// Below this norm a vector counts as zero (`F.normalize`'s epsilon in the official code).
