@@ -12,6 +12,7 @@ mod geometry;
 mod ingest;
 mod inspect;
 mod msg;
+mod parity;
 mod support;
 mod sync;
 mod synth;
