@@ -208,3 +208,30 @@ fn every_case_parameter_count_is_the_sum_of_its_shapes() {
     // The encoder's output array has the documented shape.
     assert_eq!(f.case_array("encoder", "outputs", "out").shape, vec![2, 16]);
 }
+
+#[test]
+fn whole_tensors_and_the_error_measure() {
+    // A whole tensor agrees with the probes of it; the measure is max|Δ| / max|ref|.
+    let probes = fixture().doc()["weights"]["probes"].as_array().unwrap();
+    let p = &probes[0];
+    let name = p["name"].as_str().unwrap();
+    let shape: Vec<usize> = p["shape"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|d| d.as_u64().unwrap() as usize)
+        .collect();
+    let all = weight_values(name, &shape);
+    assert_eq!(all.len(), shape.iter().product::<usize>());
+    let i = p["index"].as_u64().unwrap() as usize;
+    assert_eq!(all[i], p["value_f64"].as_f64().unwrap());
+    assert_eq!(relative_error(&[1.0, -2.5], &[1.0, -2.0]), 0.25);
+    // Arrays read back with their values: the encoder's neighbours are indices in 0..48 and
+    // each point's first neighbour is itself (stored nearest first).
+    let nb = fixture().case_array("encoder", "inputs", "neighbors");
+    assert_eq!(nb.shape, vec![2, 48, 10]);
+    assert!(nb.values.iter().all(|&v| (0.0..48.0).contains(&v)));
+    for (row, chunk) in nb.values.chunks(10).enumerate() {
+        assert_eq!(chunk[0] as usize, row % 48);
+    }
+}
