@@ -10,11 +10,17 @@
 //! - [`vn_graph`]: the kNN edge features of the rotation estimator.
 //! - [`vn_net`]: the paper's SO(3)-equivariant rotation estimator (encoder, regressor,
 //!   Gram–Schmidt); the trainer's learned rotation uses it too.
+//! - [`unet`]: the official `ConditionalUnet1D` noise-prediction network.
+//! - [`ddim`]: the DDIM noise scheduler (diffusers 0.11.1 or current `step`).
+//! - [`schedule`]: the EMA decay and the warm-up + cosine LR factor.
 //! - [`tensors`]: host data <-> tensors, with the shape checks.
 //! - [`weights`]: weight provenance (SHA-256) and burnpack save / load.
 
+pub mod ddim;
 pub mod error;
+pub mod schedule;
 pub mod tensors;
+pub mod unet;
 pub mod vn;
 pub mod vn_graph;
 pub mod vn_net;
