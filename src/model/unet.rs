@@ -484,8 +484,9 @@ struct Loader<'a, F> {
 }
 
 impl<F: FnMut(&str, &[usize]) -> Vec<f64>> Loader<'_, F> {
-    /// The values of `name` (PyTorch shape `shape`), checked for length.
-    fn values(&mut self, name: &str, shape: &[usize]) -> Result<Vec<f32>, ModelError> {
+    /// The values of `name` (PyTorch shape `shape`), checked for length; kept in f64 until the
+    /// tensor is made in the parameter's dtype (one rounding, to f32 for an f32 module).
+    fn values(&mut self, name: &str, shape: &[usize]) -> Result<Vec<f64>, ModelError> {
         let full = format!("{}{name}", self.prefix);
         let v = (self.f)(&full, shape);
         let n: usize = shape.iter().product();
@@ -496,7 +497,7 @@ impl<F: FnMut(&str, &[usize]) -> Vec<f64>> Loader<'_, F> {
                 got: vec![v.len()],
             });
         }
-        Ok(v.into_iter().map(|x| x as f32).collect())
+        Ok(v)
     }
 
     fn tensor<const D: usize>(
