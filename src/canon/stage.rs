@@ -40,7 +40,7 @@ use crate::dataset::{
 /// The stage name written into every file's metadata.
 pub const STAGE: &str = "canon";
 /// Version of the canon outputs' definition (bumped when the computation changes).
-pub const CANON_FORMAT: u32 = 1;
+pub const CANON_FORMAT: u32 = 2;
 
 /// Options besides the config.
 pub struct CanonOptions<'a> {

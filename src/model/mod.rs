@@ -18,6 +18,7 @@ pub mod tensors;
 pub mod vn;
 pub mod vn_graph;
 pub mod vn_net;
+pub mod vn_torch;
 pub mod weights;
 
 pub use error::ModelError;

@@ -12,7 +12,9 @@ use rand::RngExt;
 use rand_chacha::ChaCha8Rng;
 
 /// `F.normalize`'s epsilon: a vector shorter than this is divided by it instead of its norm.
-pub const NORM_EPS: f32 = 1e-12;
+/// An f64 constant: torch adds the Python float `1e-12` in the tensor's dtype, so an f64 pass
+/// must see 1e-12 itself, not its f32 rounding (burn converts the scalar to the tensor's dtype).
+pub const NORM_EPS: f64 = 1e-12;
 
 /// A vector-neuron linear map `[..., 3, C_in] -> [..., 3, C_out]`, no bias (a bias would break
 /// equivariance).

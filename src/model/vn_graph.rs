@@ -15,8 +15,13 @@ use burn::tensor::{Int, Tensor};
 
 use super::vn::normalize_vectors;
 
-/// Added to the neighbours' standard deviation before dividing (official code).
-pub const STD_EPS: f32 = 1e-5;
+/// Added to the neighbours' standard deviation before dividing (official `vec_pointnet.py` 70,
+/// the Python float `1e-5`). An f64 constant: as an f32 constant it was 9.99999974737875e-6 in
+/// an f64 pass, which moves the normalized neighbours by ~2.5e-13 / σ relative; on the parity
+/// fixture that alone gives 4e-12 (edge features) to 7e-11 (last layer) relative error,
+/// outside the 1e-12 of `tests/it/model_vn.rs` (measured with `tests/parity/check_spec.py` so
+/// modified). An f32 pass rounds it to the same f32 as before.
+pub const STD_EPS: f64 = 1e-5;
 
 /// `points` `[B, N, 3]`, `neighbors` `[B, N, k]` (indices into the same cloud, checked by the
 /// caller) -> edge features `[B, N, k, 3, 3]` (channel-last: `[..., xyz, channel]`).

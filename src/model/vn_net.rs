@@ -141,6 +141,11 @@ pub struct VnEncoder {
 
 impl VnEncoder {
     /// `[B, N, 3]`, `[B, N, k]` -> `[B, 3, h]` (shapes checked by [`VnEstimator`]).
+    ///
+    /// `vec_pointnet.py` 83-105, with one rewrite exact in real arithmetic: `conv_out` (linear)
+    /// is applied after the mean over N rather than before (`mean_N(Σ y_i W_i) = Σ mean_N(y_i)
+    /// W_i`), so it maps `B` rows instead of `B * N`. [`Self::trace`] computes it in the
+    /// official order; the fixture test checks both.
     pub fn forward(&self, points: Tensor<3>, neighbors: Tensor<3, Int>) -> Tensor<3> {
         let edges = edge_features(points, neighbors); // [B, N, k, 3, 3]
         let mut y: Tensor<4> = self.conv_in.forward(edges).mean_dim(2).squeeze_dim(2);
@@ -154,6 +159,55 @@ impl VnEncoder {
         let pooled = Tensor::cat(pooled, 3); // [B, 1, 3, layers * h]
         self.conv_out.forward(pooled).squeeze_dim(1)
     }
+
+    /// The official forward pass step by step (`vec_pointnet.py` 83-105, in its order: the
+    /// concatenation `[y, mean_N(y)]` materialized, `conv_out` on every point, then the mean
+    /// over N), keeping every intermediate. Channel-last: `[..., 3, C]`.
+    pub fn trace(&self, points: Tensor<3>, neighbors: Tensor<3, Int>) -> EncoderTrace {
+        let edges = edge_features(points, neighbors);
+        let pooled: Tensor<4> = self
+            .conv_in
+            .forward(edges.clone())
+            .mean_dim(2)
+            .squeeze_dim(2);
+        let mut y = pooled.clone();
+        let (mut layers, mut global_layers) = (Vec::new(), Vec::new());
+        for (layer, global) in self.layers.iter().zip(&self.global_layers) {
+            y = layer.forward(y);
+            layers.push(y.clone());
+            let g = y.clone().mean_dim(1).expand(y.dims());
+            y = global.forward(Tensor::cat(vec![y, g], 3));
+            global_layers.push(y.clone());
+        }
+        let conv_out = self.conv_out.forward(Tensor::cat(global_layers.clone(), 3));
+        let feature = conv_out.clone().mean_dim(1).squeeze_dim(1);
+        EncoderTrace {
+            edges,
+            pooled,
+            layers,
+            global_layers,
+            conv_out,
+            feature,
+        }
+    }
+}
+
+/// The encoder's intermediates ([`VnEncoder::trace`]), channel-last; official names in
+/// parentheses (`tests/parity/README.md`, case `vn`; PyTorch layout `[B, C, 3, ...]`).
+#[derive(Debug, Clone)]
+pub struct EncoderTrace {
+    /// `[B, N, k, 3, 3]` (`edge_features` `[B, 3, 3, N, k]`).
+    pub edges: Tensor<5>,
+    /// `conv_in` then the mean over k, `[B, N, 3, h]` (`pooled`).
+    pub pooled: Tensor<4>,
+    /// `layers[i]` outputs, `[B, N, 3, h]` (`layer{i}`).
+    pub layers: Vec<Tensor<4>>,
+    /// `global_layers[i]` outputs, `[B, N, 3, h]` (`global_layer{i}`).
+    pub global_layers: Vec<Tensor<4>>,
+    /// `conv_out` on every point, `[B, N, 3, c]` (`conv_out`).
+    pub conv_out: Tensor<4>,
+    /// Its mean over N, `[B, 3, c]` (`equiv_feat` `[B, c, 3]`).
+    pub feature: Tensor<3>,
 }
 
 /// The official `VN_Regressor`: `[B, 3, h]` -> the two vectors `[B, 2, 3]`.
@@ -165,9 +219,14 @@ pub struct VnRegressor {
 }
 
 impl VnRegressor {
+    /// `[B, 3, c]` -> `[B, 2, 3]` (`vec_pointnet.py` 107-125: `v1 = out[:, 0]`, `v2 = out[:, 1]`).
     pub fn forward(&self, feature: Tensor<3>) -> Tensor<3> {
-        let x = self.fc2.forward(self.fc1.forward(feature));
-        self.head.forward(x).swap_dims(1, 2)
+        self.head.forward(self.hidden(feature)).swap_dims(1, 2)
+    }
+
+    /// The two `fc_layers` (c -> 512 -> 256, leaky 0.2): `[B, 3, c]` -> `[B, 3, 256]`.
+    pub fn hidden(&self, feature: Tensor<3>) -> Tensor<3> {
+        self.fc2.forward(self.fc1.forward(feature))
     }
 }
 
@@ -198,6 +257,34 @@ impl VnEstimator {
         points: Tensor<3>,
         neighbors: Tensor<3, Int>,
     ) -> Result<Tensor<3>, ModelError> {
+        self.check_inputs(&points, &neighbors)?;
+        let feature = self.encoder.forward(points, neighbors);
+        Ok(self.regressor.forward(feature))
+    }
+
+    /// Every intermediate of the official forward pass ([`VnEncoder::trace`], then the
+    /// regressor's hidden features and the two vectors); for parity checks.
+    pub fn trace(
+        &self,
+        points: Tensor<3>,
+        neighbors: Tensor<3, Int>,
+    ) -> Result<VnTrace, ModelError> {
+        self.check_inputs(&points, &neighbors)?;
+        let encoder = self.encoder.trace(points, neighbors);
+        let hidden = self.regressor.hidden(encoder.feature.clone());
+        let vectors = self.regressor.head.forward(hidden.clone()).swap_dims(1, 2);
+        Ok(VnTrace {
+            encoder,
+            hidden,
+            vectors,
+        })
+    }
+
+    fn check_inputs(
+        &self,
+        points: &Tensor<3>,
+        neighbors: &Tensor<3, Int>,
+    ) -> Result<(), ModelError> {
         let [b, n, three] = points.dims();
         if b == 0 || n == 0 || three != 3 {
             return Err(ModelError::Shape {
@@ -214,8 +301,7 @@ impl VnEstimator {
                 got: nd.to_vec(),
             });
         }
-        let feature = self.encoder.forward(points, neighbors);
-        Ok(self.regressor.forward(feature))
+        Ok(())
     }
 
     /// The rotations `[B, 3, 3]` (columns u1, u2, u1 × u2) of [`Self::vectors`].
@@ -226,6 +312,16 @@ impl VnEstimator {
     ) -> Result<Tensor<3>, ModelError> {
         self.vectors(points, neighbors).map(gram_schmidt)
     }
+}
+
+/// [`VnEstimator::trace`]: the encoder's intermediates, the regressor's.
+#[derive(Debug, Clone)]
+pub struct VnTrace {
+    pub encoder: EncoderTrace,
+    /// After the two `fc_layers`, `[B, 3, 256]` (`regressor_hidden` `[B, 256, 3]`).
+    pub hidden: Tensor<3>,
+    /// `[B, 2, 3]` (`v1`, `v2`).
+    pub vectors: Tensor<3>,
 }
 
 /// Gram–Schmidt on `[B, 2, 3]` vectors -> rotations `[B, 3, 3]` with columns
@@ -243,4 +339,23 @@ pub fn gram_schmidt(vectors: Tensor<3>) -> Tensor<3> {
     let u2 = normalize_vectors(v2);
     let u3 = u1.clone().cross(u2.clone(), 1);
     Tensor::cat(vec![u1, u2, u3], 2)
+}
+
+/// The rotation about z of rotations `[B, 3, 3]`: `θ = atan2(R[1,0], R[0,0])`, `Rz = [[cos θ,
+/// −sin θ, 0], [sin θ, cos θ, 0], [0, 0, 1]]` (`extract_z_rotation`, official
+/// `canonical_utils/utils.py` 21-42; the policy's `cp_so2` frame). `atan2(0, 0) = 0`: a frame
+/// whose first column is along z gives the identity, as in the official code.
+pub fn z_rotation(rotations: Tensor<3>) -> Tensor<3> {
+    let [b, _, _] = rotations.dims();
+    let r00 = rotations.clone().slice([0..b, 0..1, 0..1]);
+    let r10 = rotations.slice([0..b, 1..2, 0..1]);
+    let theta = r10.atan2(r00); // [B, 1, 1]
+    let (c, s) = (theta.clone().cos(), theta.sin());
+    let (zero, one) = (c.zeros_like(), c.ones_like());
+    let rows = vec![
+        Tensor::cat(vec![c.clone(), s.clone().neg(), zero.clone()], 2),
+        Tensor::cat(vec![s, c, zero.clone()], 2),
+        Tensor::cat(vec![zero.clone(), zero, one], 2),
+    ];
+    Tensor::cat(rows, 1)
 }
