@@ -24,6 +24,7 @@ pub mod unet;
 pub mod vn;
 pub mod vn_graph;
 pub mod vn_net;
+pub mod vn_torch;
 pub mod weights;
 
 pub use error::ModelError;
