@@ -10,9 +10,11 @@
 //! - [`vn_graph`]: the kNN edge features of the rotation estimator.
 //! - [`vn_net`]: the paper's SO(3)-equivariant rotation estimator (encoder, regressor,
 //!   Gram–Schmidt); the trainer's learned rotation uses it too.
+//! - [`encoder`]: the aggregation encoder of the canonical cloud and the state MLP.
 //! - [`tensors`]: host data <-> tensors, with the shape checks.
 //! - [`weights`]: weight provenance (SHA-256) and burnpack save / load.
 
+pub mod encoder;
 pub mod error;
 pub mod tensors;
 pub mod vn;

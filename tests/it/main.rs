@@ -11,6 +11,7 @@ mod faults_input;
 mod geometry;
 mod ingest;
 mod inspect;
+mod model_encoder;
 mod msg;
 mod parity;
 mod support;
