@@ -28,7 +28,10 @@ pub fn fixture() -> &'static Fixture {
             .iter()
             .map(|b| format!("{b:02x}"))
             .collect();
-        assert_eq!(got, want, "tests/parity/fixture.bin does not match fixture.json");
+        assert_eq!(
+            got, want,
+            "tests/parity/fixture.bin does not match fixture.json"
+        );
         Fixture { doc, bin }
     })
 }
