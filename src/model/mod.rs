@@ -10,13 +10,16 @@
 //! - [`vn_graph`]: the kNN edge features of the rotation estimator.
 //! - [`vn_net`]: the paper's SO(3)-equivariant rotation estimator (encoder, regressor,
 //!   Gram–Schmidt); the trainer's learned rotation uses it too.
+//! - [`encoder`]: the aggregation encoder of the canonical cloud and the state MLP.
 //! - [`unet`]: the official `ConditionalUnet1D` noise-prediction network.
 //! - [`ddim`]: the DDIM noise scheduler (diffusers 0.11.1 or current `step`).
 //! - [`schedule`]: the EMA decay and the warm-up + cosine LR factor.
+//! - [`vn_torch`]: the official VN parameter names and shapes, and loading them.
 //! - [`tensors`]: host data <-> tensors, with the shape checks.
 //! - [`weights`]: weight provenance (SHA-256) and burnpack save / load.
 
 pub mod ddim;
+pub mod encoder;
 pub mod error;
 pub mod schedule;
 pub mod tensors;
