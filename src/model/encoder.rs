@@ -264,28 +264,13 @@ impl AggEncoder {
     }
 
     fn check(&self, points: &Tensor<3>, neighbors: &Tensor<3, Int>) -> Result<(), ModelError> {
-        let [b, n, three] = points.dims();
-        if b == 0 || n == 0 || three != 3 {
-            return Err(ModelError::Shape {
-                what: "points",
-                expected: "[B >= 1, N >= 1, 3]".into(),
-                got: vec![b, n, three],
-            });
-        }
-        let nd = neighbors.dims();
-        if nd != [b, n, self.q] {
-            return Err(ModelError::Shape {
-                what: "neighbors",
-                expected: format!("[{b}, {n}, {}]", self.q),
-                got: nd.to_vec(),
-            });
-        }
+        let n = super::tensors::check_cloud(points, neighbors, self.q)?;
         // The unbiased σ divides by N·q·D − 1.
         if n * self.q * self.config().hidden < 2 {
             return Err(ModelError::Shape {
                 what: "neighbors (N * q * hidden >= 2 for the grouping's unbiased std)",
                 expected: "N * q * hidden >= 2".into(),
-                got: nd.to_vec(),
+                got: neighbors.dims().to_vec(),
             });
         }
         Ok(())

@@ -108,3 +108,29 @@ pub fn read_f32<const D: usize>(t: Tensor<D>) -> Result<Vec<f32>, ModelError> {
         .try_into_vec_as::<f32>()
         .map_err(|e| ModelError::Data(format!("{e:?}")))
 }
+
+/// Checks a batch of clouds `[B >= 1, N >= 1, 3]` and its neighbour indices `[B, N, q]`;
+/// returns N.
+pub fn check_cloud(
+    points: &Tensor<3>,
+    neighbors: &Tensor<3, Int>,
+    q: usize,
+) -> Result<usize, ModelError> {
+    let [b, n, three] = points.dims();
+    if b == 0 || n == 0 || three != 3 {
+        return Err(ModelError::Shape {
+            what: "points",
+            expected: "[B >= 1, N >= 1, 3]".into(),
+            got: vec![b, n, three],
+        });
+    }
+    let nd = neighbors.dims();
+    if nd != [b, n, q] {
+        return Err(ModelError::Shape {
+            what: "neighbors",
+            expected: format!("[{b}, {n}, {q}]"),
+            got: nd.to_vec(),
+        });
+    }
+    Ok(n)
+}

@@ -285,23 +285,7 @@ impl VnEstimator {
         points: &Tensor<3>,
         neighbors: &Tensor<3, Int>,
     ) -> Result<(), ModelError> {
-        let [b, n, three] = points.dims();
-        if b == 0 || n == 0 || three != 3 {
-            return Err(ModelError::Shape {
-                what: "points",
-                expected: "[B >= 1, N >= 1, 3]".into(),
-                got: vec![b, n, three],
-            });
-        }
-        let nd = neighbors.dims();
-        if nd != [b, n, self.k] {
-            return Err(ModelError::Shape {
-                what: "neighbors",
-                expected: format!("[{b}, {n}, {}]", self.k),
-                got: nd.to_vec(),
-            });
-        }
-        Ok(())
+        super::tensors::check_cloud(points, neighbors, self.k).map(|_| ())
     }
 
     /// The rotations `[B, 3, 3]` (columns u1, u2, u1 × u2) of [`Self::vectors`].

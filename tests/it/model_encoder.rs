@@ -3,18 +3,19 @@
 //! parameter counts at the official sizes, the PyTorch names they load, their invariances
 //! (neighbour order, point order), gradients and errors.
 
-use burn::module::{Module, ModuleVisitor, Param};
-use burn::tensor::{Device, Gradients, Int, Tensor, TensorData};
+use burn::module::Module;
+use burn::tensor::{Device, Int, Tensor, TensorData};
 use canopy::model::ModelError;
 use canopy::model::encoder::{
     AGG_ENCODER_PREFIX, AggEncoder, AggEncoderConfig, STATE_MLP_PREFIX, StateMlpConfig,
 };
-use canopy::model::tensors::{neighbors_tensor, read_f32, read_f64};
+use canopy::model::tensors::{neighbors_tensor, read_f64};
 use rand::SeedableRng;
 use rand::seq::SliceRandom;
 use rand_chacha::ChaCha8Rng;
 
 use crate::parity::{Array, fixture, relative_error, weight_values};
+use crate::support::GradCheck;
 
 /// The parity bound: max|Δ| / max|ref| for every f32 output.
 const PARITY: f64 = 1e-5;
@@ -299,11 +300,7 @@ fn gradients_reach_every_parameter() {
     let loss = feat.square().sum() + s.square().sum();
     let grads = loss.backward();
     for (module, count) in [("encoder", 34usize), ("state_mlp", 4)] {
-        let mut v = GradCheck {
-            grads: &grads,
-            path: Vec::new(),
-            seen: Vec::new(),
-        };
+        let mut v = GradCheck::new(&grads);
         if module == "encoder" {
             encoder.visit(&mut v);
         } else {
@@ -314,32 +311,6 @@ fn gradients_reach_every_parameter() {
             assert!(*finite, "{module}.{path}: non-finite gradient");
             assert!(*max_abs > 0.0, "{module}.{path}: zero gradient");
         }
-    }
-}
-
-struct GradCheck<'a> {
-    grads: &'a Gradients,
-    path: Vec<String>,
-    seen: Vec<(String, f32, bool)>,
-}
-
-impl ModuleVisitor for GradCheck<'_> {
-    fn enter_module(&mut self, name: &str, _: &str) {
-        self.path.push(name.to_string());
-    }
-    fn exit_module(&mut self, _: &str, _: &str) {
-        self.path.pop();
-    }
-    fn visit_float<const D: usize>(&mut self, param: &Param<Tensor<D>>) {
-        let path = self.path.join(".");
-        let g = param.val().grad(self.grads).map(|g| read_f32(g).unwrap());
-        let (max_abs, finite) = g.map_or((0.0, false), |g| {
-            (
-                g.iter().fold(0f32, |m, v| m.max(v.abs())),
-                g.iter().all(|v| v.is_finite()),
-            )
-        });
-        self.seen.push((path, max_abs, finite));
     }
 }
 

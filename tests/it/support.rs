@@ -49,3 +49,47 @@ pub fn canonicalize(
     )
     .unwrap()
 }
+
+/// Visits a module's float parameters and records, per parameter path, the largest |gradient|
+/// and whether every gradient is finite (a parameter without a gradient records (0, false)).
+pub struct GradCheck<'a> {
+    pub grads: &'a burn::tensor::Gradients,
+    pub path: Vec<String>,
+    pub seen: Vec<(String, f32, bool)>,
+}
+
+impl<'a> GradCheck<'a> {
+    pub fn new(grads: &'a burn::tensor::Gradients) -> Self {
+        GradCheck {
+            grads,
+            path: Vec::new(),
+            seen: Vec::new(),
+        }
+    }
+}
+
+impl burn::module::ModuleVisitor for GradCheck<'_> {
+    fn enter_module(&mut self, name: &str, _: &str) {
+        self.path.push(name.to_string());
+    }
+    fn exit_module(&mut self, _: &str, _: &str) {
+        self.path.pop();
+    }
+    fn visit_float<const D: usize>(
+        &mut self,
+        param: &burn::module::Param<burn::tensor::Tensor<D>>,
+    ) {
+        let path = self.path.join(".");
+        let g = param
+            .val()
+            .grad(self.grads)
+            .map(|g| canopy::model::tensors::read_f32(g).unwrap());
+        let (max_abs, finite) = g.map_or((0.0, false), |g| {
+            (
+                g.iter().fold(0f32, |m, v| m.max(v.abs())),
+                g.iter().all(|v| v.is_finite()),
+            )
+        });
+        self.seen.push((path, max_abs, finite));
+    }
+}

@@ -2,8 +2,8 @@
 //! clouds), invariances, rotation output, determinism, weights round trip, gradients, errors,
 //! and agreement with a plain f64 re-implementation of the official network's formulas.
 
-use burn::module::{Module, ModuleVisitor, Param};
-use burn::tensor::{DType, Device, Gradients, Int, Tensor, TensorData};
+use burn::module::{Module, Param};
+use burn::tensor::{DType, Device, Int, Tensor, TensorData};
 use canopy::canon::knn::knn;
 use canopy::canon::vn::frame::KNN_TIE_GAP;
 use canopy::canon::vn::{Precision, VnFrameEstimator, VnOutput, frame_of};
@@ -13,12 +13,12 @@ use canopy::geometry::{
     Mat3, Vec3, cross, det3, gram_schmidt_columns, is_rotation, mat3_max_abs_diff, mat3_mul,
     mat3_mul_vec, norm, orthogonality_error, vec3_max_abs_diff,
 };
-use canopy::model::tensors::{
-    neighbors_tensor, points_tensor, points_tensor_f64, read_f32, read_f64,
-};
+use canopy::model::tensors::{neighbors_tensor, points_tensor, points_tensor_f64, read_f64};
 use canopy::model::{ModelError, VnEstimator, VnEstimatorConfig, gram_schmidt, weights};
 use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
+
+use crate::support::GradCheck;
 
 const N: usize = 256;
 const K: usize = 10;
@@ -440,43 +440,13 @@ fn gradients_reach_every_parameter() {
     let target = Tensor::<3>::from_data(TensorData::new(target, [2, 3, 3]), &device);
     let loss = (model.forward(pts, nbr).unwrap() - target).square().sum();
     let grads = loss.backward();
-    let mut v = GradCheck {
-        grads: &grads,
-        path: Vec::new(),
-        seen: Vec::new(),
-    };
+    let mut v = GradCheck::new(&grads);
     model.visit(&mut v);
     // conv_in (2) + 4 x (2 + 2) + conv_out + fc1 (2) + fc2 (2) + head = 24 tensors.
     assert_eq!(v.seen.len(), 24, "{:?}", v.seen);
     for (path, max_abs, finite) in &v.seen {
         assert!(*finite, "{path}: non-finite gradient");
         assert!(*max_abs > 0.0, "{path}: zero gradient");
-    }
-}
-
-struct GradCheck<'a> {
-    grads: &'a Gradients,
-    path: Vec<String>,
-    seen: Vec<(String, f32, bool)>,
-}
-
-impl ModuleVisitor for GradCheck<'_> {
-    fn enter_module(&mut self, name: &str, _: &str) {
-        self.path.push(name.to_string());
-    }
-    fn exit_module(&mut self, _: &str, _: &str) {
-        self.path.pop();
-    }
-    fn visit_float<const D: usize>(&mut self, param: &Param<Tensor<D>>) {
-        let path = self.path.join(".");
-        let g = param.val().grad(self.grads).map(|g| read_f32(g).unwrap());
-        let (max_abs, finite) = g.map_or((0.0, false), |g| {
-            (
-                g.iter().fold(0f32, |m, v| m.max(v.abs())),
-                g.iter().all(|v| v.is_finite()),
-            )
-        });
-        self.seen.push((path, max_abs, finite));
     }
 }
 
