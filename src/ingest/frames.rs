@@ -9,11 +9,11 @@ use std::collections::HashMap;
 use std::path::Path;
 
 use super::IngestError;
-use super::roles::{Kind, Role, Roles};
+use super::roles::{At, Kind, Roles};
 use crate::bag::{Bag, RawMessage};
 use crate::cloud::{CloudError, Depth, Extrinsic, FrameSampler, SampledCloud};
 use crate::msg::{
-    CompressedImage, DepthData, DepthImage, Image, MsgError, RgbImage, RosMessage, decode_color,
+    CompressedImage, DepthData, DepthImage, Image, RgbImage, RosMessage, decode_color,
     decode_compressed_color, decode_compressed_depth, decode_depth,
 };
 
@@ -36,33 +36,6 @@ pub enum FrameResult {
     },
     /// Fewer valid cropped points than `n_points` under the `drop` policy.
     TooFewPoints { valid: usize, needed: usize },
-}
-
-/// One message's place, for errors.
-struct At<'a> {
-    path: &'a Path,
-    role: &'a Role,
-    index: u64,
-}
-
-impl At<'_> {
-    fn msg(&self, source: MsgError) -> IngestError {
-        IngestError::Message {
-            path: self.path.to_path_buf(),
-            topic: self.role.name.clone(),
-            index: self.index,
-            source: Box::new(source),
-        }
-    }
-
-    fn value(&self, message: String) -> IngestError {
-        IngestError::Value {
-            path: self.path.to_path_buf(),
-            topic: self.role.name.clone(),
-            index: self.index,
-            message,
-        }
-    }
 }
 
 /// The colours of the sampled pixels; a pixel outside the image is an error naming it (never
@@ -318,6 +291,7 @@ pub fn sample_frames(
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::ingest::roles::Role;
 
     /// A colour image shorter than its declared size cannot colour a pixel past its end: an
     /// error naming the colour message, not a black point.

@@ -161,3 +161,32 @@ impl Roles {
         v
     }
 }
+
+/// One message's place (bag, topic, index within the topic), for the errors about it.
+pub(super) struct At<'a> {
+    pub(super) path: &'a Path,
+    pub(super) role: &'a Role,
+    pub(super) index: u64,
+}
+
+impl At<'_> {
+    /// The message could not be decoded.
+    pub(super) fn msg(&self, source: crate::msg::MsgError) -> IngestError {
+        IngestError::Message {
+            path: self.path.to_path_buf(),
+            topic: self.role.name.clone(),
+            index: self.index,
+            source: Box::new(source),
+        }
+    }
+
+    /// The message decoded, but a value in it is unusable.
+    pub(super) fn value(&self, message: impl Into<String>) -> IngestError {
+        IngestError::Value {
+            path: self.path.to_path_buf(),
+            topic: self.role.name.clone(),
+            index: self.index,
+            message: message.into(),
+        }
+    }
+}

@@ -3,13 +3,13 @@
 use std::path::Path;
 
 use super::IngestError;
-use super::roles::{Kind, Role, Roles};
+use super::roles::{At, Kind, Role, Roles};
 use crate::bag::{Bag, RawMessage};
 use crate::config::{IngestConfig, TimeSource};
 use crate::geometry::{Quat, Se3};
 use crate::msg::{
-    CameraInfo, CompressedImage, Float32, Float64, Header, Image, JointState, MsgError,
-    PoseStamped, RosMessage, TfMessage, TransformStamped,
+    CameraInfo, CompressedImage, Float32, Float64, Header, Image, JointState, PoseStamped,
+    RosMessage, TfMessage, TransformStamped,
 };
 use crate::tf::TfBuffer;
 
@@ -24,32 +24,6 @@ pub struct Scan {
     pub gripper: Vec<(i64, f64)>,
     pub actions: Vec<(i64, Se3)>,
     pub tf: TfBuffer,
-}
-
-/// Context of one message for error reports.
-struct At<'a> {
-    path: &'a Path,
-    role: &'a Role,
-    index: u64,
-}
-
-impl At<'_> {
-    fn msg(&self, source: MsgError) -> IngestError {
-        IngestError::Message {
-            path: self.path.to_path_buf(),
-            topic: self.role.name.clone(),
-            index: self.index,
-            source: Box::new(source),
-        }
-    }
-    fn value(&self, message: impl Into<String>) -> IngestError {
-        IngestError::Value {
-            path: self.path.to_path_buf(),
-            topic: self.role.name.clone(),
-            index: self.index,
-            message: message.into(),
-        }
-    }
 }
 
 fn stamp(header: &Header, m: &RawMessage, source: TimeSource) -> i64 {

@@ -60,12 +60,7 @@ impl Fixture {
     pub fn array(&self, name: &str) -> Array {
         let a = &self.doc["arrays"][name];
         assert!(a.is_object(), "no array {name} in the fixture");
-        let shape: Vec<usize> = a["shape"]
-            .as_array()
-            .unwrap()
-            .iter()
-            .map(|d| d.as_u64().unwrap() as usize)
-            .collect();
+        let shape: Vec<usize> = dims(&a["shape"]);
         let n: usize = shape.iter().product();
         let off = a["offset"].as_u64().unwrap() as usize;
         let values = match a["dtype"].as_str().unwrap() {
@@ -102,16 +97,20 @@ impl Fixture {
             .iter()
             .map(|p| {
                 let name = p[0].as_str().unwrap().to_string();
-                let shape = p[1]
-                    .as_array()
-                    .unwrap()
-                    .iter()
-                    .map(|d| d.as_u64().unwrap() as usize)
-                    .collect();
+                let shape = dims(&p[1]);
                 (name, shape)
             })
             .collect()
     }
+}
+
+/// A JSON list of sizes.
+fn dims(v: &Value) -> Vec<usize> {
+    v.as_array()
+        .unwrap()
+        .iter()
+        .map(|d| d.as_u64().unwrap() as usize)
+        .collect()
 }
 
 fn fnv1a64(name: &str) -> u64 {
@@ -169,12 +168,7 @@ fn the_weight_formula_reproduces_every_probe() {
     assert!(probes.len() >= 10, "{} probes", probes.len());
     for p in probes {
         let name = p["name"].as_str().unwrap();
-        let shape: Vec<usize> = p["shape"]
-            .as_array()
-            .unwrap()
-            .iter()
-            .map(|d| d.as_u64().unwrap() as usize)
-            .collect();
+        let shape: Vec<usize> = dims(&p["shape"]);
         let i = p["index"].as_u64().unwrap() as usize;
         assert_eq!(
             format!("{:016x}", fnv1a64(name)),
@@ -225,12 +219,7 @@ fn whole_tensors_and_the_error_measure() {
     let probes = fixture().doc()["weights"]["probes"].as_array().unwrap();
     let p = &probes[0];
     let name = p["name"].as_str().unwrap();
-    let shape: Vec<usize> = p["shape"]
-        .as_array()
-        .unwrap()
-        .iter()
-        .map(|d| d.as_u64().unwrap() as usize)
-        .collect();
+    let shape: Vec<usize> = dims(&p["shape"]);
     let all = weight_values(name, &shape);
     assert_eq!(all.len(), shape.iter().product::<usize>());
     let i = p["index"].as_u64().unwrap() as usize;
