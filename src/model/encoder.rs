@@ -286,17 +286,8 @@ impl AggEncoder {
     fn group(&self, e: Tensor<3>, neighbors: Tensor<3, Int>) -> (Tensor<4>, Tensor<1>) {
         let [b, n, d] = e.dims();
         let q = self.q;
-        let device = e.device();
-        // Gather (49): flat row b * N + j of the [B * N, D] features.
-        let offsets = Tensor::<1, Int>::arange(0..b as i64, &device)
-            .mul_scalar(n as i64)
-            .reshape([b, 1, 1]);
-        let flat = (neighbors + offsets).reshape([b * n * q]);
-        let grouped = e
-            .clone()
-            .reshape([b * n, d])
-            .select(0, flat)
-            .reshape([b, n, q, d]);
+        // Gather (49).
+        let grouped = super::tensors::gather_neighbors(e.clone(), neighbors);
         // normalize = "anchor" (50): the "mean" is the point's own feature.
         let anchor = e.unsqueeze_dim::<4>(2); // [B, N, 1, D]
         let centred = grouped - anchor.clone();

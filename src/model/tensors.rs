@@ -134,3 +134,19 @@ pub fn check_cloud(
     }
     Ok(n)
 }
+
+/// The features of every point's neighbours: `features` `[B, N, C]`, `neighbors` `[B, N, k]`
+/// (indices into the same cloud) -> `[B, N, k, C]`, by one select on the flattened rows
+/// `b * N + j`.
+pub fn gather_neighbors(features: Tensor<3>, neighbors: Tensor<3, Int>) -> Tensor<4> {
+    let [b, n, c] = features.dims();
+    let [_, _, k] = neighbors.dims();
+    let offsets = Tensor::<1, Int>::arange(0..b as i64, &features.device())
+        .mul_scalar(n as i64)
+        .reshape([b, 1, 1]);
+    let flat = (neighbors + offsets).reshape([b * n * k]);
+    features
+        .reshape([b * n, c])
+        .select(0, flat)
+        .reshape([b, n, k, c])
+}

@@ -28,18 +28,7 @@ pub const STD_EPS: f64 = 1e-5;
 pub fn edge_features(points: Tensor<3>, neighbors: Tensor<3, Int>) -> Tensor<5> {
     let [b, n, _] = points.dims();
     let [_, _, k] = neighbors.dims();
-    let device = points.device();
-
-    // Gather: flat row index b * N + j into the [B * N, 3] points.
-    let offsets = Tensor::<1, Int>::arange(0..b as i64, &device)
-        .mul_scalar(n as i64)
-        .reshape([b, 1, 1]);
-    let flat = (neighbors + offsets).reshape([b * n * k]);
-    let nbr = points
-        .clone()
-        .reshape([b * n, 3])
-        .select(0, flat)
-        .reshape([b, n, k, 3]);
+    let nbr = super::tensors::gather_neighbors(points.clone(), neighbors);
 
     let centred = nbr.clone() - nbr.mean_dim(2);
     let std = cloud_std(centred.clone());
