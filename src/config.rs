@@ -365,6 +365,52 @@ pub struct TrainConfig {
     pub checkpoint_every: usize,
     #[serde(default)]
     pub seed: u64,
+    /// Frame of the observation rows: each step's own canonical frame (official) or the last
+    /// observation step's (the action rows are always in the last step's frame).
+    #[serde(default)]
+    pub obs_frame: ObsFrame,
+    /// What the diffusion head's network predicts (official: `sample`).
+    #[serde(default)]
+    pub prediction: PredictionType,
+    /// q: neighbours per point the aggregation encoder groups (the first q of the Q >= q the
+    /// canon stage stored).
+    #[serde(default = "d_encoder_knn")]
+    pub encoder_knn: usize,
+    /// Symmetry group of the learned rotation (`rotation = "learned"`; official: so2).
+    #[serde(default = "d_learned_group")]
+    pub group: Group,
+    /// AdamW epsilon (PyTorch's 1e-8; burn's default is 1e-5).
+    #[serde(default = "d_adam_eps")]
+    pub adam_eps: f64,
+    /// Batches prepared ahead by the loader thread.
+    #[serde(default = "d_prefetch")]
+    pub prefetch: usize,
+    /// Validation windows per evaluation (evenly spaced over the split's windows; fixed noise).
+    #[serde(default = "d_max_val_windows")]
+    pub max_val_windows: usize,
+    /// Keep every k-th periodic checkpoint besides `last` and `best` (0: none).
+    #[serde(default)]
+    pub keep_every: usize,
+}
+
+/// `[train] obs_frame`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum ObsFrame {
+    /// Each observation step in its own canonical frame (the stored canonical columns).
+    #[default]
+    Own,
+    /// Every row re-expressed in the frame of the last observation step.
+    Last,
+}
+
+/// `[train] prediction`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum PredictionType {
+    #[default]
+    Sample,
+    Epsilon,
 }
 
 impl Default for TrainConfig {
@@ -395,10 +441,33 @@ impl Default for TrainConfig {
             val_fraction: d_val_fraction(),
             checkpoint_every: d_checkpoint_every(),
             seed: 0,
+            obs_frame: ObsFrame::Own,
+            prediction: PredictionType::Sample,
+            encoder_knn: d_encoder_knn(),
+            group: d_learned_group(),
+            adam_eps: d_adam_eps(),
+            prefetch: d_prefetch(),
+            max_val_windows: d_max_val_windows(),
+            keep_every: 0,
         }
     }
 }
 
+fn d_encoder_knn() -> usize {
+    10
+}
+fn d_learned_group() -> Group {
+    Group::So2
+}
+fn d_adam_eps() -> f64 {
+    1e-8
+}
+fn d_prefetch() -> usize {
+    4
+}
+fn d_max_val_windows() -> usize {
+    512
+}
 fn d_horizon() -> usize {
     16
 }
@@ -703,6 +772,11 @@ fn validate_train(tr: &TrainConfig) -> Result<(), Invalid> {
         ("train.encoder_hidden", tr.encoder_hidden),
         ("train.vn_hidden", tr.vn_hidden),
         ("train.vn_layers", tr.vn_layers),
+        ("train.encoder_knn", tr.encoder_knn),
+        ("train.prefetch", tr.prefetch),
+        ("train.max_val_windows", tr.max_val_windows),
+        ("train.steps", tr.steps),
+        ("train.checkpoint_every", tr.checkpoint_every),
     ] {
         if v == 0 {
             return Err(invalid(key, "must be at least 1"));
@@ -771,6 +845,7 @@ fn validate_optimizer(tr: &TrainConfig) -> Result<(), Invalid> {
             format!("must be in [0, 1), got {}", tr.val_fraction),
         ));
     }
+    positive_finite(tr.adam_eps).map_err(|m| invalid("train.adam_eps", m))?;
     if !(tr.ema_max_decay > 0.0 && tr.ema_max_decay < 1.0) {
         return Err(invalid("train.ema_max_decay", "must be in (0, 1)"));
     }

@@ -23,3 +23,4 @@ pub mod msg;
 pub mod sync;
 pub mod synth;
 pub mod tf;
+pub mod train;

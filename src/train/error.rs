@@ -1,0 +1,36 @@
+//! The trainer's one error type: every variant names the dataset, run, file or key.
+//! Texts do not repeat their `#[source]` (callers print the chain; see `crate::error_text`).
+
+use std::path::PathBuf;
+
+use crate::dataset::DatasetError;
+use crate::model::ModelError;
+
+/// Why training (or loading a run) failed.
+#[derive(Debug, thiserror::Error)]
+pub enum TrainError {
+    #[error("{path}")]
+    Io {
+        path: PathBuf,
+        #[source]
+        source: std::io::Error,
+    },
+    #[error("{path}: json")]
+    Json {
+        path: PathBuf,
+        #[source]
+        source: serde_json::Error,
+    },
+    #[error("dataset {path}")]
+    Dataset {
+        path: PathBuf,
+        #[source]
+        source: DatasetError,
+    },
+    #[error("model")]
+    Model(#[from] ModelError),
+    /// Datasets that cannot be trained on together, a run that does not match its data, and
+    /// other refusals; the text names both sides.
+    #[error("{0}")]
+    Refused(String),
+}

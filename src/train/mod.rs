@@ -1,0 +1,8 @@
+//! `canopy-train`: the Canonical Policy trained from canonical datasets (ARCHITECTURE.md
+//! "Trainer"). Data (windows, split, normalizer, batches), optimizer, EMA, checkpoints,
+//! metrics and the loop; the networks are `crate::model`.
+
+pub mod error;
+pub mod seeds;
+
+pub use error::TrainError;
