@@ -3,6 +3,7 @@
 
 use std::path::PathBuf;
 
+use crate::canon::canonicalize::PoseError;
 use crate::dataset::DatasetError;
 use crate::model::ModelError;
 
@@ -26,6 +27,15 @@ pub enum TrainError {
         path: PathBuf,
         #[source]
         source: DatasetError,
+    },
+    /// A stored frame, state or action the canon stage's maps refuse.
+    #[error("dataset {path}: episode {episode}, row {row}")]
+    Row {
+        path: PathBuf,
+        episode: usize,
+        row: usize,
+        #[source]
+        source: PoseError,
     },
     #[error("model")]
     Model(#[from] ModelError),
