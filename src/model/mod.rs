@@ -21,6 +21,8 @@
 pub mod ddim;
 pub mod encoder;
 pub mod error;
+pub mod flow;
+pub mod policy_net;
 pub mod schedule;
 pub mod tensors;
 pub mod unet;
