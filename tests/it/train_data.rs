@@ -518,6 +518,20 @@ fn batches_are_a_function_of_seed_and_step() {
     assert!(l.next().is_some());
     drop(l);
     assert!(make_batch(&d, &chosen, &spec, &norm, 11).is_err());
+    // A failing batch is returned once, then the loader ends.
+    let input = LoaderInput {
+        data: Arc::clone(&d),
+        windows: ws.clone(),
+        spec,
+        normalizer: norm.clone(),
+        q: 11,
+        seed: 3,
+        batch: 16,
+    };
+    let mut bad = BatchLoader::spawn(input, 0, 8, 2).unwrap();
+    let e = bad.next().unwrap().unwrap_err().to_string();
+    assert!(e.contains("q = 11") && e.contains("store 10"), "{e}");
+    assert!(bad.next().is_none());
 }
 
 /// A copy of a dataset directory.
@@ -572,6 +586,34 @@ fn mismatched_datasets_are_refused() {
     let e = refusal(&[canonical.clone(), knn8.clone()]);
     assert!(
         both(&e, &knn8) && e.contains("(q)") && e.contains("`10` against `8`"),
+        "{e}"
+    );
+
+    // Point count (one bag at 128 points).
+    let mut p = pipeline();
+    p.ingest.n_points = 128;
+    let clouds128 = root.join("clouds128");
+    ingest(
+        &[repo("data_samples/bags/episode_003.mcap")],
+        &p,
+        &clouds128,
+    );
+    let n128 = root.join("n128");
+    canonicalize(&clouds128, &n128, &p);
+    let e = refusal(&[canonical.clone(), n128.clone()]);
+    assert!(
+        both(&e, &n128) && e.contains("point count") && e.contains("`256` against `128`"),
+        "{e}"
+    );
+
+    // Group.
+    let mut p = pipeline();
+    p.canon.group = canopy::config::Group::So2;
+    let so2 = root.join("so2");
+    canonicalize(&s.clouds, &so2, &p);
+    let e = refusal(&[canonical.clone(), so2.clone()]);
+    assert!(
+        both(&e, &so2) && e.contains("group") && e.contains("`so3` against `so2`"),
         "{e}"
     );
 
