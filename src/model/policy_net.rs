@@ -18,6 +18,11 @@
 //! Inputs are what the trainer's batches hold: normalized canonical clouds, their kNN, normalized
 //! canonical states, normalized actions (ARCHITECTURE.md "Trainer"). The clouds are used as
 //! they come (canonical clouds are decentred by the canon stage before normalization).
+//!
+//! `rotation = "learned"`: [`learned_frame`] (the VN estimator's frame of a window's last
+//! observation cloud, differentiable) and [`points_to_frame`] are built and checked; the
+//! re-expression of states and targets in that frame and the mapping back of samples are not
+//! yet, so [`PolicyNet::condition`] refuses a network with a VN.
 
 use burn::module::{Module, ModuleMapper, Param};
 use burn::tensor::{DType, Device, Int, Tensor, TensorData};
@@ -30,7 +35,7 @@ use super::encoder::{AggEncoder, AggEncoderConfig, STATE_MLP_WIDTH, StateMlp, St
 use super::flow;
 use super::tensors::read_f32;
 use super::unet::{ConditionalUnet1D, ConditionalUnet1DConfig};
-use super::vn_net::{VnEstimator, VnEstimatorConfig};
+use super::vn_net::{VnEstimator, VnEstimatorConfig, z_rotation};
 
 /// The whole network's hyper-parameters (the official ones from [`PolicyNetConfig::official`]).
 #[derive(Debug, Clone, PartialEq)]
@@ -511,6 +516,40 @@ pub fn masked_mean(diff: Tensor<3>, mask: Tensor<2>, kind: LossKind) -> Tensor<1
     let mask = mask.reshape([b, h, 1]);
     let total = (per * mask.clone()).sum();
     total / mask.sum().mul_scalar(a as f64).clamp_min(1.0)
+}
+
+/// `rotation = "learned"` (issue 10 "Model"; official `canonical_extractor.py` 117-131): the
+/// frame of each window from its last observation cloud `[B, N, 3]`: the centre `c` = the
+/// cloud's mean `[B, 1, 3]` (118), the rotation `R` `[B, 3, 3]` (columns) = the VN estimator on
+/// the decentred cloud (119-124), reduced to its rotation about z for `so2` (126-127, the
+/// official default). `neighbors` `[B, N, q]` lists each point's neighbours nearest first (the
+/// canon stage's order), so its first k (the VN's, q >= k) are the VN's kNN. Differentiable:
+/// gradients reach the VN through everything expressed in the frame ([`points_to_frame`]).
+pub fn learned_frame(
+    vn: &VnEstimator,
+    points: Tensor<3>,
+    neighbors: Tensor<3, Int>,
+    so2: bool,
+) -> Result<(Tensor<3>, Tensor<3>), ModelError> {
+    let [b, n, q] = neighbors.dims();
+    if q < vn.k {
+        return Err(ModelError::Shape {
+            what: "neighbors for the VN estimator (q >= the VN's k)",
+            expected: format!("[{b}, {n}, >= {}]", vn.k),
+            got: vec![b, n, q],
+        });
+    }
+    let neighbors = neighbors.slice([0..b, 0..n, 0..vn.k]);
+    let center = points.clone().mean_dim(1);
+    let rotation = vn.forward(points - center.clone(), neighbors)?;
+    let rotation = if so2 { z_rotation(rotation) } else { rotation };
+    Ok((rotation, center))
+}
+
+/// Points `[B, M, 3]` (rows) in the frame `(R, c)` of their window: `Rᵀ (x − c)`, computed as
+/// the official `(x − c) · R` (`canonical_extractor.py` 143).
+pub fn points_to_frame(points: Tensor<3>, rotation: Tensor<3>, center: Tensor<3>) -> Tensor<3> {
+    (points - center).matmul(rotation)
 }
 
 /// DDIM sampling (official `conditional_sample`, `diffusion_canonical_unet_policy.py` 127-155,

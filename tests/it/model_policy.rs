@@ -10,7 +10,7 @@ use canopy::model::encoder::AggEncoderConfig;
 use canopy::model::flow;
 use canopy::model::policy_net::{
     HeadKind, HeadSpec, LossInputs, LossKind, ObsShape, Observation, PolicyNet, PolicyNetConfig,
-    TrainTimes, ddim_sample,
+    TrainTimes, ddim_sample, learned_frame, points_to_frame,
 };
 use canopy::model::tensors::read_f32;
 use canopy::model::vn_net::VnEstimatorConfig;
@@ -655,4 +655,114 @@ fn bad_inputs_are_errors() {
         net.sample(&o, &DIFFUSION_L1, actions(&cfg, &h.noise, &device), &fresh),
         Err(ModelError::Config(_))
     ));
+}
+
+/// A rotation matrix (row-major) from a unit quaternion (w, x, y, z).
+fn quat_matrix(q: [f64; 4]) -> [[f64; 3]; 3] {
+    let n = q.iter().map(|v| v * v).sum::<f64>().sqrt();
+    let [w, x, y, z] = q.map(|v| v / n);
+    [
+        [
+            1.0 - 2.0 * (y * y + z * z),
+            2.0 * (x * y - w * z),
+            2.0 * (x * z + w * y),
+        ],
+        [
+            2.0 * (x * y + w * z),
+            1.0 - 2.0 * (x * x + z * z),
+            2.0 * (y * z - w * x),
+        ],
+        [
+            2.0 * (x * z - w * y),
+            2.0 * (y * z + w * x),
+            1.0 - 2.0 * (x * x + y * y),
+        ],
+    ]
+}
+
+/// `G x + t` of every point of a row-major cloud.
+fn moved(cloud: &[f32], g: &[[f64; 3]; 3], t: [f64; 3]) -> Vec<f32> {
+    cloud
+        .chunks_exact(3)
+        .flat_map(|p| {
+            (0..3).map(move |r| {
+                (0..3).map(|c| g[r][c] * f64::from(p[c])).sum::<f64>() as f32 + t[r] as f32
+            })
+        })
+        .collect()
+}
+
+/// Learned rotation: the frame of a moved cloud is the moved frame (so3: R' = G R; so2 with a
+/// rotation about z: the same), so the cloud in its frame does not move; gradients of a loss of
+/// the canonical cloud reach every VN parameter.
+#[test]
+fn the_learned_frame_makes_the_cloud_invariant_and_trains_the_vn() {
+    let device = Device::flex();
+    let vn = VnEstimatorConfig {
+        hidden: 8,
+        layers: 2,
+        k: 4,
+    }
+    .init(&device, 21)
+    .unwrap();
+    let cfg = PolicyNetConfig {
+        encoder: AggEncoderConfig { hidden: 8, q: 6 },
+        ..tiny()
+    };
+    let h = host_batch(&cfg, 22);
+    let cloud = &h.points[..N * 3];
+    let nn: Vec<i32> = h.neighbors[..N * 6].iter().map(|&j| j as i32).collect();
+    let nbr = || Tensor::from_data(TensorData::new(nn.clone(), [1, N, 6]), &device);
+    let canonical = |c: &[f32], so2: bool| {
+        let (r, m) = learned_frame(&vn, t3(c, [1, N, 3], &device), nbr(), so2).unwrap();
+        read_f32(points_to_frame(t3(c, [1, N, 3], &device), r, m)).unwrap()
+    };
+    let t = [0.3, -1.2, 0.7];
+    let g3 = quat_matrix([0.4, -0.3, 0.8, 0.2]);
+    let phi: f64 = 1.1;
+    let gz = [
+        [phi.cos(), -phi.sin(), 0.0],
+        [phi.sin(), phi.cos(), 0.0],
+        [0.0, 0.0, 1.0],
+    ];
+    for (so2, g) in [(false, g3), (true, gz)] {
+        let a = canonical(cloud, so2);
+        let b = canonical(&moved(cloud, &g, t), so2);
+        let err = max_rel(&b, &a);
+        println!("so2 = {so2}: canonical cloud moved by {err:.3e} (relative)");
+        assert!(err <= 1e-5, "so2 = {so2}: {err:e}");
+    }
+
+    let ad = Device::flex().autodiff();
+    let vn = VnEstimatorConfig {
+        hidden: 8,
+        layers: 2,
+        k: 4,
+    }
+    .init(&ad, 21)
+    .unwrap();
+    for so2 in [false, true] {
+        let nbr = Tensor::from_data(TensorData::new(nn.clone(), [1, N, 6]), &ad);
+        let (r, m) = learned_frame(&vn, t3(cloud, [1, N, 3], &ad), nbr, so2).unwrap();
+        let pc = points_to_frame(t3(cloud, [1, N, 3], &ad), r, m);
+        // An asymmetric function of the canonical cloud (a sum of squares would not see R).
+        let w = t3(&h.target[..N * 3], [1, N, 3], &ad);
+        let grads = (pc * w).sum().backward();
+        let mut v = GradCheck::new(&grads);
+        vn.visit(&mut v);
+        assert_eq!(v.seen.len(), 2 + 2 * 2 * 2 + 1 + 2 + 2 + 1);
+        for (path, max_abs, finite) in &v.seen {
+            assert!(*finite && *max_abs > 0.0, "so2 = {so2}: {path}: {max_abs}");
+        }
+    }
+    // q < k is refused.
+    let few = Tensor::from_data(TensorData::new(vec![0i32; N * 2], [1, N, 2]), &device);
+    let vn = VnEstimatorConfig {
+        hidden: 8,
+        layers: 2,
+        k: 4,
+    }
+    .init(&device, 21)
+    .unwrap();
+    assert!(learned_frame(&vn, t3(cloud, [1, N, 3], &device), few, false).is_err());
 }
