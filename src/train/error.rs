@@ -29,6 +29,11 @@ pub enum TrainError {
     },
     #[error("model")]
     Model(#[from] ModelError),
+    /// A run file written through `dataset::atomic` (the source names it).
+    #[error("run file")]
+    RunFile(#[source] DatasetError),
+    #[error("{path}: plot: {message}")]
+    Plot { path: PathBuf, message: String },
     /// Datasets that cannot be trained on together, a run that does not match its data, and
     /// other refusals; the text names both sides.
     #[error("{0}")]

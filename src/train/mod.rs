@@ -2,7 +2,11 @@
 //! "Trainer"). Data (windows, split, normalizer, batches), optimizer, EMA, checkpoints,
 //! metrics and the loop; the networks are `crate::model`.
 
+pub mod adamw;
+pub mod checkpoint;
+pub mod ema;
 pub mod error;
+pub mod metrics;
 pub mod seeds;
 
 pub use error::TrainError;

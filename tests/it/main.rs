@@ -19,4 +19,5 @@ mod parity;
 mod support;
 mod sync;
 mod synth;
+mod train_persist;
 mod vn;
