@@ -2,9 +2,13 @@
 //! "Trainer"). Data (windows, split, normalizer, batches), optimizer, EMA, checkpoints,
 //! metrics and the loop; the networks are `crate::model`.
 
+pub mod adamw;
 pub mod batches;
+pub mod checkpoint;
 pub mod data;
+pub mod ema;
 pub mod error;
+pub mod metrics;
 pub mod normalize;
 pub mod seeds;
 pub mod split;

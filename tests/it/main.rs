@@ -21,4 +21,5 @@ mod support;
 mod sync;
 mod synth;
 mod train_data;
+mod train_persist;
 mod vn;
