@@ -20,6 +20,7 @@ pub mod ingest;
 pub mod inspect;
 pub mod model;
 pub mod msg;
+pub mod policy;
 pub mod sync;
 pub mod synth;
 pub mod tf;

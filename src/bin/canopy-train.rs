@@ -1,6 +1,101 @@
-//! `canopy-train`: not built yet (see the README's stage list).
+//! `canopy-train --pipeline P.toml -o RUN [DATASET...]`, `--resume RUN`, `--summary`: the
+//! Canonical Policy trained from canonical datasets (ARCHITECTURE.md "Trainer").
 
-fn main() -> std::process::ExitCode {
-    eprintln!("{}", canopy::cli::Stage::Train.not_implemented_line());
-    std::process::ExitCode::from(2)
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+use anyhow::{Context, bail};
+use canopy::cli::{self, Stage};
+use canopy::train::run::TrainOptions;
+use clap::Parser;
+
+#[derive(Parser)]
+#[command(
+    name = "canopy-train",
+    version,
+    about = "Canonical datasets -> a trained Canonical Policy run (checkpoints, metrics, plot)"
+)]
+struct Args {
+    /// The pipeline file ([train] section; [ingest] control for --summary).
+    #[arg(long, short)]
+    pipeline: Option<PathBuf>,
+    /// The run directory to create (default: <run.output_dir>/train).
+    #[arg(long, short)]
+    out: Option<PathBuf>,
+    /// Canonical datasets made by canopy-canon (default: <run.output_dir>/canonical). Globs are
+    /// expanded by the shell.
+    datasets: Vec<PathBuf>,
+    /// Continue this run from its last checkpoint, with its own config and datasets.
+    #[arg(long, value_name = "RUN", conflicts_with = "out")]
+    resume: Option<PathBuf>,
+    /// Stop after this many minutes of wall time (with a checkpoint); the step budget is
+    /// [train] steps.
+    #[arg(long)]
+    minutes: Option<f64>,
+    /// Print the parameter count per module of the pipeline's model and exit.
+    #[arg(long)]
+    summary: bool,
+    /// No progress bar.
+    #[arg(long, short)]
+    quiet: bool,
+}
+
+fn main() -> ExitCode {
+    match real_main() {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("canopy-train: error: {e:#}");
+            ExitCode::FAILURE
+        }
+    }
+}
+
+fn real_main() -> anyhow::Result<()> {
+    let args = Args::parse();
+    if let Some(run) = &args.resume {
+        let info = canopy::train::run_info::RunInfo::load(run)?;
+        let summary = cli::train::run(&cli::train::TrainArgs {
+            train: info.train.clone(),
+            datasets: args.datasets.clone(),
+            run: run.clone(),
+            options: TrainOptions {
+                resume: true,
+                minutes: args.minutes,
+                stop_after: None,
+            },
+            quiet: args.quiet,
+        })?;
+        print!("{}", cli::train::report(&summary, run));
+        return Ok(());
+    }
+    let Some(pipeline_path) = &args.pipeline else {
+        bail!("--pipeline P.toml is needed (or --resume RUN)");
+    };
+    let pipeline = canopy::config::Pipeline::load(pipeline_path)
+        .with_context(|| format!("loading {}", pipeline_path.display()))?;
+    if args.summary {
+        let counts =
+            canopy::train::net::parameter_counts(&pipeline.train, pipeline.ingest.control)?;
+        print!("{}", cli::train::parameter_report(&counts));
+        return Ok(());
+    }
+    let datasets = if args.datasets.is_empty() {
+        vec![Stage::Canon.dir(&pipeline)]
+    } else {
+        args.datasets
+    };
+    let run = args.out.unwrap_or_else(|| Stage::Train.dir(&pipeline));
+    let summary = cli::train::run(&cli::train::TrainArgs {
+        train: pipeline.train.clone(),
+        datasets,
+        run: run.clone(),
+        options: TrainOptions {
+            resume: false,
+            minutes: args.minutes,
+            stop_after: None,
+        },
+        quiet: args.quiet,
+    })?;
+    print!("{}", cli::train::report(&summary, &run));
+    Ok(())
 }

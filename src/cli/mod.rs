@@ -2,7 +2,7 @@
 //! stage's binary and `canopy run` call the same functions and cannot drift apart.
 //!
 //! - [`stages`]: the typed [`Stage`]s in pipeline order, where each writes, and running one.
-//! - [`ingest`], [`canon`]: one stage with progress bars, returning its summary.
+//! - [`ingest`], [`canon`], [`train`]: one stage with progress bars, returning its summary.
 //!
 //! Printing: summaries come back as values and as text ([`ingest::report`], [`canon::report`])
 //! and the binaries print them, so the library still writes nothing to stdout and the lines can
@@ -13,6 +13,7 @@
 pub mod canon;
 pub mod ingest;
 pub mod stages;
+pub mod train;
 
 pub use stages::{Outcome, Stage};
 
@@ -20,6 +21,7 @@ use crate::canon::CanonError;
 use crate::config::ConfigError;
 use crate::ingest::IngestError;
 use crate::model::ModelError;
+use crate::train::TrainError;
 
 /// Why a stage could not run. The causes keep their own text (the binaries print the chain).
 #[derive(Debug, thiserror::Error)]
@@ -32,6 +34,8 @@ pub enum CliError {
     Model(#[from] ModelError),
     #[error(transparent)]
     Config(#[from] ConfigError),
+    #[error(transparent)]
+    Train(#[from] TrainError),
     /// A command-line argument or the inputs it names.
     #[error("{0}")]
     Usage(String),

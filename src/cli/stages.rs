@@ -6,6 +6,8 @@ use std::path::PathBuf;
 
 use super::CliError;
 use crate::config::Pipeline;
+use crate::train::run::TrainOptions;
+use crate::train::run_info::RunInfo;
 
 /// One stage of the pipeline.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
@@ -111,6 +113,36 @@ pub fn run_stage(stage: Stage, pipeline: &Pipeline, quiet: bool) -> Result<Outco
                 complete: true,
             })
         }
-        Stage::Train | Stage::Eval => Ok(Outcome::NotImplemented),
+        Stage::Train => {
+            let run = Stage::Train.dir(pipeline);
+            // A finished or interrupted run of the same [train] config is continued (a no-op
+            // when it is complete); another config must not overwrite it.
+            let resume = RunInfo::path(&run).exists();
+            if resume {
+                let info = RunInfo::load(&run)?;
+                if info.train != pipeline.train {
+                    return Err(CliError::Usage(format!(
+                        "{} holds a run of another [train] config: remove it, or set another [run] output_dir",
+                        run.display()
+                    )));
+                }
+            }
+            let args = super::train::TrainArgs {
+                train: pipeline.train.clone(),
+                datasets: vec![Stage::Canon.dir(pipeline)],
+                run: run.clone(),
+                options: TrainOptions {
+                    resume,
+                    ..TrainOptions::default()
+                },
+                quiet,
+            };
+            let summary = super::train::run(&args)?;
+            Ok(Outcome::Done {
+                report: super::train::report(&summary, &run),
+                complete: true,
+            })
+        }
+        Stage::Eval => Ok(Outcome::NotImplemented),
     }
 }

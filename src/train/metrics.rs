@@ -21,7 +21,8 @@ pub const HEADER: &str = "step,lr,train_loss,val_loss,steps_per_s,elapsed_s";
 pub struct MetricsRow {
     pub step: u64,
     pub lr: f64,
-    pub train_loss: f64,
+    /// `None` on the untrained network's validation row (step 0).
+    pub train_loss: Option<f64>,
     pub val_loss: Option<f64>,
     pub steps_per_s: f64,
     pub elapsed_s: f64,
@@ -30,10 +31,15 @@ pub struct MetricsRow {
 impl MetricsRow {
     /// The row as a CSV line (without the newline).
     pub fn to_line(&self) -> String {
-        let val = self.val_loss.map(|v| v.to_string()).unwrap_or_default();
+        let opt = |v: Option<f64>| v.map(|v| v.to_string()).unwrap_or_default();
         format!(
-            "{},{},{},{val},{:.3},{:.3}",
-            self.step, self.lr, self.train_loss, self.steps_per_s, self.elapsed_s
+            "{},{},{},{},{:.3},{:.3}",
+            self.step,
+            self.lr,
+            opt(self.train_loss),
+            opt(self.val_loss),
+            self.steps_per_s,
+            self.elapsed_s
         )
     }
 
@@ -46,15 +52,20 @@ impl MetricsRow {
         Some(MetricsRow {
             step: f[0].parse().ok()?,
             lr: f[1].parse().ok()?,
-            train_loss: f[2].parse().ok()?,
-            val_loss: if f[3].is_empty() {
-                None
-            } else {
-                Some(f[3].parse().ok()?)
-            },
+            train_loss: optional(f[2])?,
+            val_loss: optional(f[3])?,
             steps_per_s: f[4].parse().ok()?,
             elapsed_s: f[5].parse().ok()?,
         })
+    }
+}
+
+/// An empty field as `None`, a number as `Some`; anything else is not a row.
+fn optional(field: &str) -> Option<Option<f64>> {
+    if field.is_empty() {
+        Some(None)
+    } else {
+        field.parse().ok().map(Some)
     }
 }
 

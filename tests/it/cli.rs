@@ -34,12 +34,13 @@ fn stages_in_order_and_their_directories() {
     .collect();
     assert_eq!(got, want);
     assert_eq!(
-        Stage::Train.not_implemented_line(),
-        "train: not implemented yet"
+        Stage::Eval.not_implemented_line(),
+        "eval: not implemented yet"
     );
-    for stage in [Stage::Train, Stage::Eval] {
-        assert_eq!(run_stage(stage, &p, true).unwrap(), Outcome::NotImplemented);
-    }
+    assert_eq!(
+        run_stage(Stage::Eval, &p, true).unwrap(),
+        Outcome::NotImplemented
+    );
 }
 
 #[test]

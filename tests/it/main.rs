@@ -21,5 +21,6 @@ mod support;
 mod sync;
 mod synth;
 mod train_data;
+mod train_loop;
 mod train_persist;
 mod vn;

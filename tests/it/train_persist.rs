@@ -770,7 +770,7 @@ fn row(step: u64) -> MetricsRow {
     MetricsRow {
         step,
         lr: 8e-5 * step as f64 / 10.0,
-        train_loss: 1.0 / (1.0 + step as f64),
+        train_loss: Some(1.0 / (1.0 + step as f64)),
         val_loss: step.is_multiple_of(2).then_some(0.9 / (1.0 + step as f64)),
         steps_per_s: 3.25,
         elapsed_s: step as f64 / 3.25,
