@@ -14,6 +14,7 @@ pub mod cloud;
 pub mod config;
 pub mod dataset;
 pub mod error_text;
+pub mod eval;
 pub mod geometry;
 pub mod hex;
 pub mod ingest;

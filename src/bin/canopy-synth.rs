@@ -1,6 +1,7 @@
 //! `canopy-synth`: seeded synthetic demonstrations (or packed real RGB-D frames) as ROS 2 bags.
 //!
-//!   canopy-synth --out DIR [--episodes N] [--seed S] [--format sqlite3|mcap|alternate] ...
+//!   canopy-synth --out DIR [--episodes N] [--seed S] [--format sqlite3|mcap|alternate]
+//!                [--layout fixed|seen|novel] [--target-marker] ...
 //!   canopy-synth --rgbd FOLDER --out BAG [--format sqlite3|mcap]
 
 use std::path::{Path, PathBuf};
@@ -12,10 +13,10 @@ use clap::{Parser, ValueEnum};
 use indicatif::{ProgressBar, ProgressStyle};
 
 use canopy::geometry::{Quat, Se3};
-use canopy::synth::SynthSettings;
 use canopy::synth::camera::Pinhole;
 use canopy::synth::rgbd::{PackSettings, RgbdFolder, write_rgbd};
 use canopy::synth::set::{AnyWriter, Container, SetFormat, SetOptions, write_set};
+use canopy::synth::{LayoutRange, SynthSettings};
 
 #[derive(Clone, Copy, PartialEq, Eq, ValueEnum)]
 enum Format {
@@ -25,6 +26,17 @@ enum Format {
     Mcap,
     /// Even episodes sqlite3, odd ones MCAP (--rgbd: by the output's extension).
     Alternate,
+}
+
+#[derive(Clone, Copy, PartialEq, Eq, ValueEnum)]
+enum Layout {
+    /// Every episode's block and target drawn on the table as in the samples; clutter fixed.
+    Fixed,
+    /// The task layout (block, target, clutter) moved by an SE(2) of the table from the training
+    /// range: |yaw| <= 15 deg about (0.55, 0), shift <= 3 cm.
+    Seen,
+    /// Moved by an SE(2) outside the training range: |yaw| 25-40 deg, shift 5-7 cm.
+    Novel,
 }
 
 #[derive(Parser)]
@@ -59,6 +71,13 @@ struct Args {
     /// No colour stream (scene mode).
     #[arg(long)]
     no_color: bool,
+    /// Per-episode SE(2) of the task layout (scene mode): the paper's seen / novel scenes.
+    #[arg(long, value_enum, default_value = "fixed")]
+    layout: Layout,
+    /// Draw the place target (scene mode): a yellow frame on the table around the spot where
+    /// the block is placed, 2 cm high.
+    #[arg(long)]
+    target_marker: bool,
     /// Store messages uncompressed (default: sqlite3 message-level zstd, MCAP zstd chunks).
     #[arg(long)]
     no_compression: bool,
@@ -121,6 +140,9 @@ fn real_main() -> anyhow::Result<()> {
                  (tests/python/check_samples.py --rgbd compares with them)"
             );
         }
+        if args.layout != Layout::Fixed || args.target_marker {
+            bail!("--layout and --target-marker are for scene mode: a packed folder is recorded");
+        }
         let folder = RgbdFolder::load(folder)?;
         let container = match args.format {
             Format::Sqlite3 => Container::Sqlite3,
@@ -161,6 +183,12 @@ fn real_main() -> anyhow::Result<()> {
     }
     settings.with_color = !args.no_color;
     settings.base_transform = base_transform;
+    settings.layout = match args.layout {
+        Layout::Fixed => LayoutRange::Fixed,
+        Layout::Seen => LayoutRange::Seen,
+        Layout::Novel => LayoutRange::Novel,
+    };
+    settings.target_marker = args.target_marker;
     let options = SetOptions {
         episodes: args.episodes,
         seed: args.seed,

@@ -3,17 +3,18 @@
 
 use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
+use serde::Serialize;
 use serde_json::json;
 use sha2::{Digest, Sha256};
 
 use super::camera::{DepthNoise, Frame, Pinhole, look_at, render};
-use super::demo::{Demo, EpisodeLayout, scene_at};
+use super::demo::{Demo, EpisodeLayout, layout_scene_at, marker_is_clear};
 use super::messages::{camera_info, ee_pose, gripper, header, tf_static};
 use super::record::{Manifest, Recorder};
 use super::streams::{Publish, Rates, timeline};
 use super::{SynthError, topics};
 use crate::bag::BagWriter;
-use crate::geometry::Se3;
+use crate::geometry::{Se3, mat3_mul_vec, rz};
 use crate::hex;
 use crate::msg::{CameraInfo, Image, JointState, PoseStamped, TfMessage, image::pack_u16};
 
@@ -34,6 +35,115 @@ pub struct SynthSettings {
     pub with_color: bool,
     /// Episode start, ns since the epoch (no wall clock: files are byte-identical per seed).
     pub start_ns: i64,
+    /// How a set moves each episode's task layout (`canopy-synth --layout`).
+    pub layout: LayoutRange,
+    /// Draw the place target on the table (`canopy-synth --target-marker`).
+    pub target_marker: bool,
+}
+
+/// Which SE(2) of the table moves an episode's task layout (block, target, clutter) about
+/// [`LAYOUT_PIVOT`]: the paper's seen and novel scenes (issue 11, "Build" 4).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize)]
+#[serde(rename_all = "lowercase")]
+pub enum LayoutRange {
+    /// Not moved: the committed samples.
+    #[default]
+    Fixed,
+    /// The training range: |yaw| <= [`SEEN_MAX_YAW_DEG`], |shift| <= [`SEEN_MAX_SHIFT_M`].
+    Seen,
+    /// Outside it: |yaw| in [`NOVEL_YAW_DEG`], |shift| in [`NOVEL_SHIFT_M`].
+    Novel,
+}
+
+/// The point of the table the layout turns about: the middle of the block and target areas.
+pub const LAYOUT_PIVOT: [f64; 2] = [0.55, 0.0];
+pub const SEEN_MAX_YAW_DEG: f64 = 15.0;
+pub const SEEN_MAX_SHIFT_M: f64 = 0.03;
+/// Novel layouts keep the marker and the block inside the sample crop box (x 0.10…1.00,
+/// y ±0.45) at their extremes.
+pub const NOVEL_YAW_DEG: [f64; 2] = [25.0, 40.0];
+pub const NOVEL_SHIFT_M: [f64; 2] = [0.05, 0.07];
+
+/// An SE(2) of the table: yaw (rad) about [`LAYOUT_PIVOT`], then a shift (m).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct LayoutShift {
+    pub yaw: f64,
+    pub shift_xy: [f64; 2],
+}
+
+impl LayoutShift {
+    /// p -> Rz(yaw) (p - c) + c + shift, c = [`LAYOUT_PIVOT`] on the table.
+    pub fn se3(&self) -> Se3 {
+        let r = rz(self.yaw);
+        let c = [LAYOUT_PIVOT[0], LAYOUT_PIVOT[1], 0.0];
+        let rc = mat3_mul_vec(&r, &c);
+        Se3::new(
+            r,
+            [
+                c[0] - rc[0] + self.shift_xy[0],
+                c[1] - rc[1] + self.shift_xy[1],
+                0.0,
+            ],
+        )
+    }
+}
+
+impl LayoutRange {
+    /// One draw: `None` for [`LayoutRange::Fixed`] (which draws nothing). Seen: yaw uniform,
+    /// shift uniform on the disc; novel: |yaw| and |shift| uniform in their bands, signs and
+    /// direction uniform.
+    pub fn draw<R: rand::Rng + ?Sized>(self, rng: &mut R) -> Option<LayoutShift> {
+        use std::f64::consts::TAU;
+        let (yaw_band, shift_band) = match self {
+            LayoutRange::Fixed => return None,
+            LayoutRange::Seen => ([0.0, SEEN_MAX_YAW_DEG], [0.0, SEEN_MAX_SHIFT_M]),
+            LayoutRange::Novel => (NOVEL_YAW_DEG, NOVEL_SHIFT_M),
+        };
+        let sign = if rng.random_bool(0.5) { 1.0 } else { -1.0 };
+        let yaw = sign * rng.random_range(yaw_band[0]..yaw_band[1]).to_radians();
+        // Uniform on the annulus (the disc for seen): r^2 uniform.
+        let (a2, b2) = (shift_band[0].powi(2), shift_band[1].powi(2));
+        let r = rng.random_range(a2..b2).sqrt();
+        let phi = rng.random_range(0.0..TAU);
+        Some(LayoutShift {
+            yaw,
+            shift_xy: [r * phi.cos(), r * phi.sin()],
+        })
+    }
+}
+
+/// Redraws of a layout whose target marker is not clear (about 31% of [`random_layout`]'s
+/// draws put the marker under the block's start or the fingers grasping it) before one is kept
+/// anyway.
+const MARKER_REDRAWS: usize = 1000;
+
+/// The layouts of a set of `episodes` from `seed`: [`random_layout`] per episode (the same draws
+/// for every range), each moved by a `range` draw from a stream of its own, and the draw. With
+/// `target_marker`, a layout whose marker is not clear ([`marker_is_clear`]) is drawn again from
+/// the same stream; without, the draws are the committed samples'.
+pub fn set_layouts(
+    seed: u64,
+    episodes: usize,
+    range: LayoutRange,
+    target_marker: bool,
+) -> Vec<(EpisodeLayout, Option<LayoutShift>)> {
+    let mut layout_rng = ChaCha8Rng::seed_from_u64(seed);
+    let mut shift_rng = ChaCha8Rng::seed_from_u64(seed ^ 0x7133_0003);
+    (0..episodes)
+        .map(|_| {
+            let mut layout = random_layout(&mut layout_rng);
+            for _ in 0..MARKER_REDRAWS {
+                if !target_marker || marker_is_clear(&layout) {
+                    break;
+                }
+                layout = random_layout(&mut layout_rng);
+            }
+            match range.draw(&mut shift_rng) {
+                Some(shift) => (layout.moved(&shift.se3()), Some(shift)),
+                None => (layout, None),
+            }
+        })
+        .collect()
 }
 
 impl SynthSettings {
@@ -57,6 +167,8 @@ impl SynthSettings {
             base_transform: Se3::identity(),
             with_color: true,
             start_ns: 1_765_000_000_000_000_000,
+            layout: LayoutRange::Fixed,
+            target_marker: false,
         }
     }
 }
@@ -69,6 +181,7 @@ pub fn random_layout<R: rand::Rng + ?Sized>(rng: &mut R) -> EpisodeLayout {
         block_yaw: rng.random_range(-PI..PI),
         target_xy: [rng.random_range(0.45..0.65), rng.random_range(0.06..0.2)],
         target_yaw: rng.random_range(-PI / 2.0..PI / 2.0),
+        clutter: Se3::identity(),
     }
 }
 
@@ -140,7 +253,8 @@ pub fn write_episode(
                 let frame = match &rendered {
                     Some((j, frame)) if *j == i => frame,
                     _ => {
-                        let scene = scene_at(&demo.state(at(stamp)));
+                        let scene =
+                            layout_scene_at(layout, &demo.state(at(stamp)), settings.target_marker);
                         let frame = render(
                             &scene,
                             cam,

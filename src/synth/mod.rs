@@ -16,7 +16,9 @@ pub mod scene;
 pub mod set;
 pub mod streams;
 
-pub use episode::{SynthSettings, random_layout, write_episode};
+pub use episode::{
+    LayoutRange, LayoutShift, SynthSettings, random_layout, set_layouts, write_episode,
+};
 pub use record::{Manifest, TopicManifest};
 
 /// Topic and frame names of the synthetic recordings (RealSense and franka_ros2 style).

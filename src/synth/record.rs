@@ -29,6 +29,10 @@ pub struct TopicManifest {
 #[derive(Debug, Clone, Default, PartialEq, Serialize)]
 pub struct Manifest {
     pub topics: BTreeMap<String, TopicManifest>,
+    /// The SE(2) the episode's task layout was moved by (`canopy-synth --layout seen|novel`);
+    /// absent for the fixed layout.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub layout_shift: Option<super::episode::LayoutShift>,
     /// Per topic, in write order, the values the generator put into each message (see
     /// [`Recorder::note`]); `canopy-synth --values-out` writes them, `manifest.json` does not.
     #[serde(skip)]
@@ -127,6 +131,7 @@ impl<'s> Recorder<'s> {
                     (name, m)
                 })
                 .collect(),
+            layout_shift: None,
             values: self.values,
         }
     }

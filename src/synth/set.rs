@@ -4,12 +4,11 @@
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
-use rand::SeedableRng;
-use rand_chacha::ChaCha8Rng;
 use serde::Serialize;
 
+use super::episode::{LayoutRange, set_layouts};
 use super::record::Manifest;
-use super::{SynthError, SynthSettings, random_layout, write_episode};
+use super::{SynthError, SynthSettings, write_episode};
 use crate::bag::{
     BagWriter, McapCompression, McapWriter, McapWriterOptions, Rosbag2Sqlite3Writer,
     Sqlite3WriterOptions,
@@ -105,7 +104,17 @@ pub struct SetManifest {
     pub height: u32,
     pub duration_s: f64,
     pub camera_hz: f64,
+    /// Written only when the layouts move (`--layout seen|novel`).
+    #[serde(skip_serializing_if = "is_fixed")]
+    pub layout: LayoutRange,
+    /// Written only when the target is drawn (`--target-marker`).
+    #[serde(skip_serializing_if = "std::ops::Not::not")]
+    pub target_marker: bool,
     pub episodes: BTreeMap<String, Manifest>,
+}
+
+fn is_fixed(range: &LayoutRange) -> bool {
+    *range == LayoutRange::Fixed
 }
 
 /// Writes episodes `episode_000`, `episode_001.mcap`, ... and `manifest.json` into `out`;
@@ -116,10 +125,10 @@ pub fn write_set(
     mut progress: impl FnMut(&Path),
 ) -> Result<SetManifest, SynthError> {
     std::fs::create_dir_all(out)?;
-    let mut layout_rng = ChaCha8Rng::seed_from_u64(options.seed);
+    let s = &options.settings;
+    let layouts = set_layouts(options.seed, options.episodes, s.layout, s.target_marker);
     let mut episodes = BTreeMap::new();
-    for i in 0..options.episodes {
-        let layout = random_layout(&mut layout_rng);
+    for (i, (layout, shift)) in layouts.into_iter().enumerate() {
         let container = match options.format {
             SetFormat::All(c) => c,
             SetFormat::Alternate if i % 2 == 0 => Container::Sqlite3,
@@ -138,7 +147,8 @@ pub fn write_set(
             options.overwrite,
         )?;
         let seed = options.seed.wrapping_mul(1_000_003).wrapping_add(i as u64);
-        let manifest = write_episode(writer.sink(), &settings, &layout, seed)?;
+        let mut manifest = write_episode(writer.sink(), &settings, &layout, seed)?;
+        manifest.layout_shift = shift;
         let path = writer.finish()?;
         progress(&path);
         episodes.insert(name, manifest);
@@ -151,6 +161,8 @@ pub fn write_set(
         height: s.camera.height,
         duration_s: s.duration_s,
         camera_hz: s.rates.camera_hz,
+        layout: s.layout,
+        target_marker: s.target_marker,
         episodes,
     };
     let text = serde_json::to_string_pretty(&manifest)

@@ -7,6 +7,7 @@ mod cli;
 mod cloud;
 mod config;
 mod dataset;
+mod eval_metrics;
 mod faults_input;
 mod geometry;
 mod ingest;

@@ -1,0 +1,7 @@
+//! Offline evaluation (issue 11; ARCHITECTURE.md, "Evaluation"): the action-error metrics,
+//! defined once for both control modes.
+
+pub mod error;
+pub mod metrics;
+
+pub use error::EvalError;
