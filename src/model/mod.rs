@@ -10,6 +10,7 @@
 //! - [`vn_graph`]: the kNN edge features of the rotation estimator.
 //! - [`vn_net`]: the paper's SO(3)-equivariant rotation estimator (encoder, regressor,
 //!   Gram–Schmidt); the trainer's learned rotation uses it too.
+//! - [`learned`]: `rotation = "learned"`: raw inputs and targets expressed in the VN's frame.
 //! - [`encoder`]: the aggregation encoder of the canonical cloud and the state MLP.
 //! - [`unet`]: the official `ConditionalUnet1D` noise-prediction network.
 //! - [`ddim`]: the DDIM noise scheduler (diffusers 0.11.1 or current `step`).
@@ -22,6 +23,7 @@ pub mod ddim;
 pub mod encoder;
 pub mod error;
 pub mod flow;
+pub mod learned;
 pub mod policy_net;
 pub mod schedule;
 pub mod tensors;

@@ -20,9 +20,10 @@
 //! they come (canonical clouds are decentred by the canon stage before normalization).
 //!
 //! `rotation = "learned"`: [`learned_frame`] (the VN estimator's frame of a window's last
-//! observation cloud, differentiable) and [`points_to_frame`] are built and checked; the
-//! re-expression of states and targets in that frame and the mapping back of samples are not
-//! yet, so [`PolicyNet::condition`] refuses a network with a VN.
+//! observation cloud, differentiable) and [`points_to_frame`]; [`super::learned`] expresses a
+//! window's raw observations and targets in that frame (`PolicyNet::learned_inputs`), and what
+//! it returns goes through the same [`PolicyNet::condition`], [`PolicyNet::loss`] and
+//! [`PolicyNet::sample`] as precomputed batches.
 
 use burn::module::{Module, ModuleMapper, Param};
 use burn::tensor::{DType, Device, Int, Tensor, TensorData};
@@ -302,13 +303,11 @@ impl PolicyNet {
     /// .reshape(-1, ...)`), each row's feature is `cat[xyz_feat, state_feat]`
     /// (`canonical_extractor.py` 150) and `final_feat.reshape(B, -1)` (policy 250) puts the
     /// steps of a window side by side.
+    ///
+    /// The observations are frame-expressed and normalized: a precomputed batch, or (with a
+    /// VN, `rotation = "learned"`) what `learned_inputs` made of the raw ones.
     pub fn condition(&self, obs: &Observation) -> Result<Tensor<2>, ModelError> {
         let [b, to, n] = self.check_obs(obs)?;
-        if self.vn.is_some() {
-            return Err(ModelError::Config(
-                "rotation = \"learned\": the in-graph canonicalization is not built yet".into(),
-            ));
-        }
         let q = obs.neighbors.dims()[3];
         let s = obs.state.dims()[2];
         let points = obs.points.clone().reshape([b * to, n, 3]);

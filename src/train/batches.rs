@@ -11,9 +11,15 @@ use rand::seq::SliceRandom;
 use super::data::TrainData;
 use super::error::TrainError;
 use super::normalize::Normalizer;
+use super::normalize::{Affine, NormMode};
 use super::seeds::{TAG_SHUFFLE, stream};
 use super::windows::{Window, WindowSpec, window_rows};
-use crate::action::STATE_DIM;
+use crate::action::{ActionKind, STATE_DIM};
+use crate::canon::canonicalize::{
+    PoseError, absolute_action_pose, relative_action_pose, state_pose,
+};
+use crate::geometry::Mat3;
+use crate::model::learned::{RawObservation, RawTargets};
 
 /// B windows, flat row-major, normalized (`mask` and the frames are not).
 #[derive(Debug, Clone, PartialEq)]
@@ -38,6 +44,16 @@ pub struct Batch {
     pub frame_rotation: Vec<f32>,
     /// B * 3: m of each window's T_t.
     pub frame_translation: Vec<f32>,
+    /// `rotation = "learned"` ([`make_learned_batch`]): the raw rows; then `points`, `neighbors`,
+    /// `state`, `action` and the frames above are empty (the network estimates the frame).
+    pub learned: Option<LearnedRows>,
+}
+
+/// The raw rows of a learned batch (`model::learned`: the network expresses them in its frame).
+#[derive(Debug, Clone, PartialEq)]
+pub struct LearnedRows {
+    pub obs: RawObservation,
+    pub targets: RawTargets,
 }
 
 /// The batch of `windows` (in order) with q neighbours per point, normalized by `norm`.
@@ -65,6 +81,7 @@ pub fn make_batch(
         mask: Vec::with_capacity(b * spec.horizon),
         frame_rotation: Vec::with_capacity(b * 9),
         frame_translation: Vec::with_capacity(b * 3),
+        learned: None,
     };
     for w in windows {
         let mut r = window_rows(data, w, spec, q)?;
@@ -81,6 +98,155 @@ pub fn make_batch(
             .extend_from_slice(&r.frame_translation);
     }
     Ok(out)
+}
+
+/// `y = x·scale + offset` of dimension `d` alone.
+fn affine_dim(a: &Affine, d: usize, x: f32) -> f32 {
+    match (a.scale.get(d), a.offset.get(d)) {
+        (Some(s), Some(o)) => x.mul_add(*s, *o),
+        _ => f32::NAN,
+    }
+}
+
+fn mat_f32(m: &Mat3) -> [f32; 9] {
+    std::array::from_fn(|i| m[i / 3][i % 3] as f32)
+}
+
+/// One raw state row (8: position, quaternion xyzw, gripper) as the learned network takes it:
+/// position (base frame), R_S row-major (from the normalized quaternion), gripper normalized by
+/// `norm.state`'s dimension 7. `Policy::predict` builds its [`RawObservation`] with it.
+pub fn learned_state_row(
+    norm: &Normalizer,
+    state: &[f32],
+) -> Result<([f32; 3], [f32; 9], f32), PoseError> {
+    let pose = state_pose(state)?;
+    let p = pose.translation.map(|v| v as f32);
+    let g = affine_dim(&norm.state, STATE_DIM - 1, state[STATE_DIM - 1]);
+    Ok((p, mat_f32(&pose.rotation), g))
+}
+
+/// `rotation = "learned"` (issue 10 "Model", third bullet): the batch of `windows` as raw rows
+/// ([`LearnedRows`]) — rows, edge padding, mask and neighbours (the first q stored) as in
+/// [`make_batch`], but base-frame values: clouds, state position and rotation matrix (from the
+/// quaternion), absolute action position and rotation (Gram–Schmidt of the stored 6D,
+/// `absolute_action_pose`) or relative translation, ΔR = exp([ω]×) and ω; grippers normalized
+/// by `norm` (which must be [`NormMode::Isotropic`]).
+pub fn make_learned_batch(
+    data: &TrainData,
+    windows: &[Window],
+    spec: &WindowSpec,
+    norm: &Normalizer,
+    q: usize,
+) -> Result<Batch, TrainError> {
+    if norm.mode != NormMode::Isotropic {
+        return Err(TrainError::Refused(format!(
+            "rotation = \"learned\" batches need an isotropic normalizer (got {:?})",
+            norm.mode
+        )));
+    }
+    let (b, n, qs) = (windows.len(), data.n_points, data.q_stored);
+    if q == 0 || q > qs {
+        return Err(TrainError::Refused(format!(
+            "the encoder groups q = {q} neighbours; the datasets store {qs} per point (1..={qs})"
+        )));
+    }
+    let (to, h, kind) = (spec.n_obs, spec.horizon, data.action);
+    let a = kind.dim();
+    let mut obs = RawObservation {
+        batch: b,
+        n_obs: to,
+        n_points: n,
+        q,
+        points: Vec::with_capacity(b * to * n * 3),
+        neighbors: Vec::with_capacity(b * to * n * q),
+        state_position: Vec::with_capacity(b * to * 3),
+        state_rotation: Vec::with_capacity(b * to * 9),
+        state_gripper: Vec::with_capacity(b * to),
+    };
+    let mut targets = RawTargets {
+        horizon: h,
+        kind,
+        position: Vec::with_capacity(b * h * 3),
+        rotation: Vec::with_capacity(b * h * 9),
+        rotvec: Vec::new(),
+        gripper: Vec::with_capacity(b * h),
+    };
+    let mut mask = Vec::with_capacity(b * h);
+    for w in windows {
+        let e = data.episodes.get(w.episode).ok_or_else(|| {
+            TrainError::Refused(format!("window of unknown episode {}", w.episode))
+        })?;
+        let row_err = |row: usize| {
+            let path = data
+                .dataset_of(e)
+                .map(|d| d.path.clone())
+                .unwrap_or_default();
+            move |source| TrainError::Row {
+                path,
+                episode: e.episode,
+                row,
+                source,
+            }
+        };
+        for k in 0..to {
+            let (r, _) = w.row(k);
+            obs.points.extend_from_slice(rows(&e.points, r, n * 3));
+            for p in rows_u16(&e.neighbors, r, n * qs).chunks_exact(qs) {
+                obs.neighbors
+                    .extend(p.iter().take(q).map(|j| i64::from(*j)));
+            }
+            let (p, rot, g) =
+                learned_state_row(norm, rows(&e.state, r, STATE_DIM)).map_err(row_err(r))?;
+            obs.state_position.extend_from_slice(&p);
+            obs.state_rotation.extend_from_slice(&rot);
+            obs.state_gripper.push(g);
+        }
+        for k in 0..h {
+            let (r, real) = w.row(k);
+            let row = rows(&e.action, r, a);
+            let pose = match kind {
+                ActionKind::Absolute => absolute_action_pose(row),
+                ActionKind::Relative => relative_action_pose(row),
+            }
+            .map_err(row_err(r))?;
+            targets
+                .position
+                .extend(pose.translation.iter().map(|v| *v as f32));
+            targets.rotation.extend_from_slice(&mat_f32(&pose.rotation));
+            if kind == ActionKind::Relative {
+                targets.rotvec.extend_from_slice(&row[3..6]);
+            }
+            targets
+                .gripper
+                .push(affine_dim(&norm.action, a - 1, row[a - 1]));
+            mask.push(if real { 1.0 } else { 0.0 });
+        }
+    }
+    Ok(Batch {
+        size: b,
+        n_obs: to,
+        n_points: n,
+        q,
+        horizon: h,
+        action_dim: a,
+        points: Vec::new(),
+        neighbors: Vec::new(),
+        state: Vec::new(),
+        action: Vec::new(),
+        mask,
+        frame_rotation: Vec::new(),
+        frame_translation: Vec::new(),
+        learned: Some(LearnedRows { obs, targets }),
+    })
+}
+
+/// Row `row` of a flat column of `width` values (empty past the end; `load` checked lengths).
+fn rows(v: &[f32], row: usize, width: usize) -> &[f32] {
+    v.get(row * width..(row + 1) * width).unwrap_or_default()
+}
+
+fn rows_u16(v: &[u16], row: usize, width: usize) -> &[u16] {
+    v.get(row * width..(row + 1) * width).unwrap_or_default()
 }
 
 /// The permutation of epoch `epoch` (`stream(seed, TAG_SHUFFLE, epoch)`), cached for the next
@@ -153,11 +319,16 @@ pub struct LoaderInput {
     pub batch: usize,
 }
 
+/// The builder of one batch: [`make_batch`] or [`make_learned_batch`].
+type Builder =
+    fn(&TrainData, &[Window], &WindowSpec, &Normalizer, usize) -> Result<Batch, TrainError>;
+
 fn produce(
     input: LoaderInput,
     first_step: u64,
     last_step: u64,
     tx: SyncSender<Result<(u64, Batch), TrainError>>,
+    build: Builder,
 ) {
     let mut shuffle = Shuffle::new(input.seed, input.windows.len());
     for step in first_step..last_step {
@@ -166,7 +337,7 @@ fn produce(
             .into_iter()
             .filter_map(|i| input.windows.get(i).copied())
             .collect();
-        let b = make_batch(&input.data, &ws, &input.spec, &input.normalizer, input.q);
+        let b = build(&input.data, &ws, &input.spec, &input.normalizer, input.q);
         let failed = b.is_err();
         // A closed channel: the loader was dropped.
         if tx.send(b.map(|b| (step, b))).is_err() || failed {
@@ -184,6 +355,27 @@ impl BatchLoader {
         last_step: u64,
         prefetch: usize,
     ) -> Result<BatchLoader, TrainError> {
+        Self::spawn_with(input, first_step, last_step, prefetch, make_batch)
+    }
+
+    /// [`BatchLoader::spawn`] for `rotation = "learned"`: the batches of [`make_learned_batch`]
+    /// (same windows per step).
+    pub fn spawn_learned(
+        input: LoaderInput,
+        first_step: u64,
+        last_step: u64,
+        prefetch: usize,
+    ) -> Result<BatchLoader, TrainError> {
+        Self::spawn_with(input, first_step, last_step, prefetch, make_learned_batch)
+    }
+
+    fn spawn_with(
+        input: LoaderInput,
+        first_step: u64,
+        last_step: u64,
+        prefetch: usize,
+        build: Builder,
+    ) -> Result<BatchLoader, TrainError> {
         if input.windows.is_empty() || input.batch == 0 {
             return Err(TrainError::Refused(format!(
                 "batches of {} from {} training windows",
@@ -194,7 +386,7 @@ impl BatchLoader {
         let (tx, rx) = sync_channel(prefetch.max(1));
         let handle = std::thread::Builder::new()
             .name("canopy-batches".into())
-            .spawn(move || produce(input, first_step, last_step, tx))
+            .spawn(move || produce(input, first_step, last_step, tx, build))
             .map_err(|source| TrainError::Io {
                 path: "batch loader thread".into(),
                 source,

@@ -12,6 +12,7 @@ mod geometry;
 mod ingest;
 mod inspect;
 mod model_encoder;
+mod model_learned;
 mod model_policy;
 mod model_unet;
 mod model_vn;
