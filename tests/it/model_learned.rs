@@ -777,3 +777,103 @@ fn the_exported_vn_gives_the_canon_stage_the_same_frames() {
     assert!(same64 < 1e-9, "{same64:e}");
     assert!(p50 <= 2e-5 && p99 <= 2e-4, "{p50:e} {p99:e}");
 }
+
+/// Relative control (one sample bag ingested with `control = "relative"`): the isotropic scales
+/// of the translation (`max |t + ΔR c − c|`) and the rotation vector (`max |ω|`), computed here
+/// independently; the network's relative targets in the learned frame reach |y| = 1; the
+/// learned loader's batch of a step is `make_learned_batch` of that step's windows.
+#[test]
+fn relative_control_scales_and_the_learned_loader() {
+    use canopy::train::batches::{BatchLoader, LoaderInput, train_batch_windows};
+    let root = temp_dir("model-learned", "relative");
+    let mut p = Pipeline::load(&repo("pipelines/sample.toml")).unwrap();
+    p.ingest.control = ActionKind::Relative;
+    let clouds = root.join("clouds");
+    ingest(&[repo("data_samples/bags/episode_001.mcap")], &p, &clouds);
+    let canonical = root.join("canonical");
+    canonicalize(&clouds, &canonical, &p);
+    let data = load(std::slice::from_ref(&canonical)).unwrap();
+    assert_eq!(data.action, ActionKind::Relative);
+    let refs = [EpisodeRef {
+        dataset: 0,
+        episode: data.episodes[0].episode,
+    }];
+    let ws = windows(&data, &refs, &spec());
+    let norm = Normalizer::fit_isotropic(&data, &ws, &spec()).unwrap();
+    let sc = norm.isotropic_scales(ActionKind::Relative).unwrap();
+    let n = data.n_points;
+    let (mut tm, mut wm) = (0f64, 0f64);
+    for w in &ws {
+        let e = &data.episodes[w.episode];
+        let t = w.frame_row(&spec());
+        let c = cloud_mean(&e.points[t * n * 3..(t + 1) * n * 3]);
+        for k in 0..16 {
+            let (r, real) = w.row(k);
+            if !real {
+                continue;
+            }
+            let a = f64s(&e.action[r * 7..r * 7 + 7]);
+            let dr = matrix_from_axis_angle(&[a[3], a[4], a[5]]);
+            let drc = mat3_mul_vec(&dr, &c);
+            let v: Vec<f64> = (0..3).map(|i| a[i] + drc[i] - c[i]).collect();
+            tm = tm.max(v.iter().map(|x| x * x).sum::<f64>().sqrt());
+            wm = wm.max(a[3..6].iter().map(|x| x * x).sum::<f64>().sqrt());
+        }
+    }
+    println!("relative scales: translation {tm:.5} m, rotation vector {wm:.5} rad");
+    assert!(
+        (f64::from(sc.action_position) * tm - 1.0).abs() < 1e-6,
+        "{sc:?} {tm}"
+    );
+    assert!(
+        (f64::from(sc.action_rotvec) * wm - 1.0).abs() < 1e-6,
+        "{sc:?} {wm}"
+    );
+    assert_eq!(norm.action.scale.len(), 7);
+
+    let device = Device::flex();
+    let model = net_for(ActionKind::Relative, &device);
+    let batch = make_learned_batch(&data, &ws, &spec(), &norm, 10).unwrap();
+    let rows = batch.learned.as_ref().unwrap();
+    assert_eq!(rows.targets.rotvec.len(), ws.len() * 16 * 3);
+    let raw = raw_of(&rows.obs, &rows.targets);
+    let a = inputs(&model, &raw, &batch.mask, &sc, true, DType::F32, &device);
+    let norm3 = |v: &[f64]| v.iter().map(|x| x.powi(2)).sum::<f64>().sqrt();
+    let real = || {
+        a.target
+            .chunks_exact(7)
+            .zip(&batch.mask)
+            .filter(|(_, m)| **m > 0.0)
+    };
+    let tmax = real().map(|(r, _)| norm3(&r[..3])).fold(0f64, f64::max);
+    let wmax = real().map(|(r, _)| norm3(&r[3..6])).fold(0f64, f64::max);
+    println!("relative max |y|: translation {tmax:.7}, rotation vector {wmax:.7}");
+    assert!(
+        (tmax - 1.0).abs() < 2e-6 && (wmax - 1.0).abs() < 2e-6,
+        "{tmax} {wmax}"
+    );
+
+    let input = LoaderInput {
+        data: std::sync::Arc::new(data.clone()),
+        windows: ws.clone(),
+        spec: spec(),
+        normalizer: norm.clone(),
+        q: 10,
+        seed: 4,
+        batch: 3,
+    };
+    let mut loader = BatchLoader::spawn_learned(input, 2, 4, 2).unwrap();
+    for step in 2..4 {
+        let (k, got) = loader.next().unwrap().unwrap();
+        assert_eq!(k, step);
+        let picks: Vec<Window> = train_batch_windows(ws.len(), 3, 4, step)
+            .into_iter()
+            .map(|i| ws[i])
+            .collect();
+        assert_eq!(
+            got,
+            make_learned_batch(&data, &picks, &spec(), &norm, 10).unwrap()
+        );
+    }
+    assert!(loader.next().is_none());
+}
