@@ -15,13 +15,16 @@ use crate::canon::canonicalize::{action_to_base, canonical_points, canonical_sta
 use crate::canon::estimator::{CanonicalFrame, FrameEstimator};
 use crate::canon::knn::knn;
 use crate::canon::select::estimator_for;
-use crate::config::{Estimator, ObsFrame, Pipeline};
+use crate::config::{Estimator, ObsFrame, Pipeline, RotationSource};
 use crate::model::ddim::DdimScheduler;
+use crate::model::learned::RawObservation as LearnedRaw;
 use crate::model::policy_net::{HeadSpec, ObsShape, Observation, PolicyNet};
 use crate::train::TrainError;
+use crate::train::batches::learned_state_row;
 use crate::train::checkpoint::{self, Part, Which};
 use crate::train::net;
 use crate::train::normalize::Normalizer;
+use crate::train::run::FrameMode;
 use crate::train::run_info::{RunInfo, STATS_FILE};
 use crate::train::seeds::{TAG_SAMPLE, stream};
 
@@ -80,6 +83,19 @@ impl Policy {
         &self.checkpoint
     }
 
+    /// Writes the learned VN rotation estimator (`rotation = "learned"`) as a burnpack file
+    /// that `canopy-canon` loads as `[canon] vn_checkpoint` (with `vn_hidden`, `vn_layers` and
+    /// `knn` of this run's `[train]` / `encoder_knn`).
+    pub fn export_vn(&self, path: &Path) -> Result<(), TrainError> {
+        let vn = self.net.vn.as_ref().ok_or_else(|| {
+            TrainError::Refused(format!(
+                "{}: a precomputed-rotation run has no VN to export",
+                self.checkpoint.display()
+            ))
+        })?;
+        Ok(crate::model::weights::save_file(vn, path)?)
+    }
+
     pub fn action_kind(&self) -> ActionKind {
         self.info.action
     }
@@ -120,16 +136,22 @@ impl Policy {
                 o.points.len()
             )));
         }
-        let clouds: Vec<&[[f32; 3]]> = observations.iter().map(|o| o.points.as_slice()).collect();
-        let frames = self
-            .estimator
-            .estimate(&clouds)
-            .map_err(|e| TrainError::Refused(format!("predict: canonical frame: {e}")))?;
-        let last = frames
-            .last()
-            .cloned()
-            .ok_or_else(|| TrainError::Refused("predict: no observation".into()))?;
-        let obs = self.observation(observations, &frames, &last)?;
+        let (obs, last) = match self.info.train.rotation {
+            RotationSource::Precomputed => {
+                let clouds: Vec<&[[f32; 3]]> =
+                    observations.iter().map(|o| o.points.as_slice()).collect();
+                let frames = self
+                    .estimator
+                    .estimate(&clouds)
+                    .map_err(|e| TrainError::Refused(format!("predict: canonical frame: {e}")))?;
+                let last = frames
+                    .last()
+                    .cloned()
+                    .ok_or_else(|| TrainError::Refused("predict: no observation".into()))?;
+                (self.observation(observations, &frames, &last)?, last)
+            }
+            RotationSource::Learned => self.learned_observation(observations)?,
+        };
         let (h, a) = (self.info.train.horizon, self.info.action.dim());
         let mut rng = stream(seed, TAG_SAMPLE, noise_index);
         let noise = net::normal_tensor(&mut rng, [1, h, a], &self.device);
@@ -145,6 +167,62 @@ impl Policy {
             out.push(base);
         }
         Ok(out)
+    }
+
+    /// `rotation = "learned"`: the raw clouds (with their kNN, the canon stage's), states as
+    /// position, rotation matrix and normalized gripper, expressed by the network in the frame
+    /// its VN estimates from the last cloud; that frame, for mapping the actions back.
+    fn learned_observation(
+        &self,
+        observations: &[RawObservation],
+    ) -> Result<(Observation, CanonicalFrame), TrainError> {
+        let q = self.info.train.encoder_knn;
+        let (mut points, mut neighbors) = (Vec::new(), Vec::new());
+        let (mut position, mut rotation, mut gripper) = (Vec::new(), Vec::new(), Vec::new());
+        for o in observations {
+            let nn =
+                knn(&o.points, q).map_err(|e| TrainError::Refused(format!("predict: kNN: {e}")))?;
+            points.extend(o.points.iter().flatten());
+            neighbors.extend(nn.iter().map(|&i| i64::from(i)));
+            let (p, r, g) = learned_state_row(&self.normalizer, &o.state)
+                .map_err(|e| TrainError::Refused(format!("predict: state: {e}")))?;
+            position.extend(p);
+            rotation.extend(r);
+            gripper.push(g);
+        }
+        let raw = LearnedRaw {
+            batch: 1,
+            n_obs: observations.len(),
+            n_points: self.info.n_points,
+            q,
+            points,
+            neighbors,
+            state_position: position,
+            state_rotation: rotation,
+            state_gripper: gripper,
+        };
+        let FrameMode::Learned { scales, so2 } = FrameMode::of(&self.info, &self.normalizer)?
+        else {
+            return Err(TrainError::Refused(
+                "predict: not a learned-rotation run".into(),
+            ));
+        };
+        let (obs, _, frame) =
+            self.net
+                .learned_inputs(&raw.tensors(&self.device)?, None, &scales, so2)?;
+        let (r, c) = frame
+            .to_host()?
+            .first()
+            .copied()
+            .ok_or_else(|| TrainError::Refused("predict: the VN returned no frame".into()))?;
+        Ok((
+            obs,
+            CanonicalFrame {
+                rotation: r,
+                translation: c,
+                flags: 0,
+            },
+        ))
     }
 
     /// The network's input: normalized points, first-q neighbours and states of the observation

@@ -13,7 +13,7 @@ use rand::RngExt;
 use sha2::{Digest, Sha256};
 
 use super::adamw::{AdamW, AdamWConfig};
-use super::batches::{Batch, BatchLoader, LoaderInput, make_batch};
+use super::batches::{Batch, BatchLoader, LoaderInput, make_batch, make_learned_batch};
 use super::checkpoint::{self, CheckpointState, Parts, Retention, Which};
 use super::data::{self, TrainData};
 use super::ema::Ema;
@@ -26,11 +26,12 @@ use super::windows::{Window, WindowSpec, windows};
 use super::{TrainError, net};
 use crate::action::STATE_DIM;
 use crate::canon::stage::read_canon_meta;
-use crate::config::{Pipeline, TrainConfig};
+use crate::config::{Group, Pipeline, RotationSource, TrainConfig};
 use crate::dataset::atomic::create_dir_all;
 use crate::dataset::layout::CANON_META_PATH;
 use crate::error_text::chain;
 use crate::model::ddim::DdimScheduler;
+use crate::model::learned::IsotropicScales;
 use crate::model::policy_net::{HeadSpec, LossInputs, ObsShape, Observation, PolicyNet};
 use crate::model::schedule::{EmaConfig, lr_factor};
 
@@ -115,6 +116,7 @@ pub fn train(
     let ad = device.clone().autodiff();
     let head = net::head_spec(&info)?;
     let scheduler = net::scheduler(cfg)?;
+    let mode = FrameMode::of(&info, &normalizer)?;
     let mut learner = if options.resume {
         Learner::resumed(run, &info, &ad)?
     } else {
@@ -139,6 +141,7 @@ pub fn train(
 
     let shared = Arc::new(data);
     let validation = Validation {
+        mode: &mode,
         data: &shared,
         windows: &val_windows,
         spec: &spec,
@@ -166,26 +169,27 @@ pub fn train(
             });
         }
     }
-    let loader = BatchLoader::spawn(
-        LoaderInput {
-            data: Arc::clone(&shared),
-            windows: train_windows.clone(),
-            spec,
-            normalizer: normalizer.clone(),
-            q: cfg.encoder_knn,
-            seed: cfg.seed,
-            batch: cfg.batch_size,
-        },
-        first_step,
-        last_step,
-        cfg.prefetch,
-    )?;
+    let input = LoaderInput {
+        data: Arc::clone(&shared),
+        windows: train_windows.clone(),
+        spec,
+        normalizer: normalizer.clone(),
+        q: cfg.encoder_knn,
+        seed: cfg.seed,
+        batch: cfg.batch_size,
+    };
+    let loader = match mode {
+        FrameMode::Precomputed => BatchLoader::spawn(input, first_step, last_step, cfg.prefetch)?,
+        FrameMode::Learned { .. } => {
+            BatchLoader::spawn_learned(input, first_step, last_step, cfg.prefetch)?
+        }
+    };
     let mut train_losses = Vec::new();
     let session = Instant::now();
     for item in loader {
         let (step, batch) = item?;
         let lr = cfg.lr * lr_factor(step, cfg.warmup_steps as u64, total);
-        let (obs, target, mask) = batch_tensors(&batch, &ad)?;
+        let (obs, target, mask) = mode.model_inputs(&learner.model, &batch, &ad)?;
         let inputs = step_inputs(cfg, step, &batch, target, mask, &head, &ad);
         let loss = learner.model.loss(&obs, inputs, &head, &scheduler)?;
         let loss_value = scalar(&loss)?;
@@ -410,7 +414,10 @@ impl Setup {
         let spec = WindowSpec::of(train);
         let split = split_episodes(&data, train.val_fraction, train.seed);
         let train_windows = windows(&data, &split.train, &spec);
-        let normalizer = Normalizer::fit(&data, &train_windows, &spec)?;
+        let normalizer = match train.rotation {
+            RotationSource::Precomputed => Normalizer::fit(&data, &train_windows, &spec)?,
+            RotationSource::Learned => Normalizer::fit_isotropic(&data, &train_windows, &spec)?,
+        };
         create_dir_all(run).map_err(|source| TrainError::Dataset {
             path: run.to_path_buf(),
             source,
@@ -507,33 +514,87 @@ fn adam_config(cfg: &TrainConfig) -> AdamWConfig {
     }
 }
 
+/// Where the frames come from: the dataset's stored canonical columns, or the VN in the model
+/// (with the isotropic scales of the run's normalizer and the group it reduces to).
+#[derive(Debug, Clone, Copy)]
+pub enum FrameMode {
+    Precomputed,
+    Learned { scales: IsotropicScales, so2: bool },
+}
+
+impl FrameMode {
+    pub fn of(info: &RunInfo, normalizer: &Normalizer) -> Result<FrameMode, TrainError> {
+        Ok(match info.train.rotation {
+            RotationSource::Precomputed => FrameMode::Precomputed,
+            RotationSource::Learned => FrameMode::Learned {
+                scales: normalizer.isotropic_scales(info.action)?,
+                so2: info.train.group == Group::So2,
+            },
+        })
+    }
+
+    /// The batch builder of this mode.
+    fn make_batch(
+        &self,
+        data: &TrainData,
+        windows: &[Window],
+        spec: &WindowSpec,
+        normalizer: &Normalizer,
+        q: usize,
+    ) -> Result<Batch, TrainError> {
+        match self {
+            FrameMode::Precomputed => make_batch(data, windows, spec, normalizer, q),
+            FrameMode::Learned { .. } => make_learned_batch(data, windows, spec, normalizer, q),
+        }
+    }
+
+    /// The network's observation, target `[B, H, A]` and mask `[B, H]` of a batch: the stored
+    /// canonical rows as they are, or the raw rows expressed in the model's own frame.
+    fn model_inputs(
+        &self,
+        model: &PolicyNet,
+        b: &Batch,
+        device: &Device,
+    ) -> Result<(Observation, Tensor<3>, Tensor<2>), TrainError> {
+        let mask = Tensor::from_data(TensorData::new(b.mask.clone(), [b.size, b.horizon]), device);
+        match self {
+            FrameMode::Precomputed => {
+                let shape = ObsShape {
+                    batch: b.size,
+                    n_obs: b.n_obs,
+                    n_points: b.n_points,
+                    q: b.q,
+                    state_dim: STATE_DIM,
+                };
+                let obs = Observation::from_host(shape, &b.points, &b.neighbors, &b.state, device)?;
+                let target = Tensor::from_data(
+                    TensorData::new(b.action.clone(), [b.size, b.horizon, b.action_dim]),
+                    device,
+                );
+                Ok((obs, target, mask))
+            }
+            FrameMode::Learned { scales, so2 } => {
+                let rows = b.learned.as_ref().ok_or_else(|| {
+                    TrainError::Refused("a learned-rotation step got a precomputed batch".into())
+                })?;
+                let raw = rows.obs.tensors(device)?;
+                let targets = rows.targets.tensors(b.size, device)?;
+                let (obs, target, _) = model.learned_inputs(&raw, Some(&targets), scales, *so2)?;
+                let target = target.ok_or_else(|| {
+                    TrainError::Refused("the learned inputs returned no target".into())
+                })?;
+                Ok((obs, target, mask))
+            }
+        }
+    }
+}
+
 /// At most `max` windows, evenly spaced (all of them when there are fewer).
 fn evenly_spaced(all: &[Window], max: usize) -> Vec<Window> {
     if all.len() <= max {
         return all.to_vec();
     }
     (0..max).map(|i| all[i * all.len() / max]).collect()
-}
-
-/// The host batch as tensors on `device`: observation, target `[B, H, A]`, mask `[B, H]`.
-pub fn batch_tensors(
-    b: &Batch,
-    device: &Device,
-) -> Result<(Observation, Tensor<3>, Tensor<2>), TrainError> {
-    let shape = ObsShape {
-        batch: b.size,
-        n_obs: b.n_obs,
-        n_points: b.n_points,
-        q: b.q,
-        state_dim: STATE_DIM,
-    };
-    let obs = Observation::from_host(shape, &b.points, &b.neighbors, &b.state, device)?;
-    let target = Tensor::from_data(
-        TensorData::new(b.action.clone(), [b.size, b.horizon, b.action_dim]),
-        device,
-    );
-    let mask = Tensor::from_data(TensorData::new(b.mask.clone(), [b.size, b.horizon]), device);
-    Ok((obs, target, mask))
 }
 
 /// The loss inputs of training step `step`: noise and times are a function of (seed, step).
@@ -564,6 +625,7 @@ fn step_inputs(
 
 /// The validation windows and what their loss needs.
 struct Validation<'a> {
+    mode: &'a FrameMode,
     data: &'a TrainData,
     windows: &'a [Window],
     spec: &'a WindowSpec,
@@ -582,14 +644,14 @@ impl Validation<'_> {
         let cfg = self.cfg;
         let (mut sum, mut weight) = (0.0f64, 0.0f64);
         for (c, chunk) in self.windows.chunks(cfg.batch_size).enumerate() {
-            let batch = make_batch(
+            let batch = self.mode.make_batch(
                 self.data,
                 chunk,
                 self.spec,
                 self.normalizer,
                 cfg.encoder_knn,
             )?;
-            let (obs, target, mask) = batch_tensors(&batch, self.device)?;
+            let (obs, target, mask) = self.mode.model_inputs(&ema.model, &batch, self.device)?;
             let (noise, times) = net::draw_per_window(
                 (0..chunk.len())
                     .map(|i| stream(cfg.seed, TAG_VAL, (c * cfg.batch_size + i) as u64)),

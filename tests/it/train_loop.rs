@@ -7,6 +7,8 @@ use std::path::{Path, PathBuf};
 
 use crate::support::{canonicalize, ingest, repo, temp_dir};
 use canopy::action::ActionKind;
+use canopy::canon::FrameEstimator;
+use canopy::canon::vn::{Precision, VnFrameEstimator};
 use canopy::config::{Pipeline, RotationSource, TrainConfig};
 use canopy::geometry::sample::random_se3;
 use canopy::geometry::{Quat, Se3, mat3_mul_vec, vec3_add};
@@ -251,4 +253,77 @@ fn parameter_counts_are_the_official_ones() {
     let text = canopy::cli::train::parameter_report(&c);
     assert!(text.contains("unet          13,160,074"), "{text}");
     assert!(text.ends_with("total         14,352,218\n"), "{text}");
+}
+
+/// `rotation = "learned"` end to end: the VN trains inside the model, the run resumes exactly,
+/// the policy predicts from raw observations, and a rigid motion of them moves the actions
+/// with it up to the f32 VN's rounding (measured 4.0e-6 m here; README "Learned rotation").
+#[test]
+fn a_learned_rotation_run_trains_resumes_and_predicts() {
+    let root = temp_dir("train", "learned");
+    let (_, canonical) = sample_canonical(&root);
+    let cfg = TrainConfig {
+        rotation: RotationSource::Learned,
+        group: canopy::config::Group::So3,
+        vn_hidden: 8,
+        vn_layers: 1,
+        ..tiny(8, 4)
+    };
+    let whole = root.join("whole");
+    let s = run_train(&canonical, &whole, &cfg, &TrainOptions::default()).unwrap();
+    let names: Vec<&str> = s.param_counts.iter().map(|(k, _)| k.as_str()).collect();
+    assert_eq!(
+        names,
+        ["encoder", "state_mlp", "unet", "vn_encoder", "vn_regressor"]
+    );
+    let parts = root.join("parts");
+    let stop = TrainOptions {
+        stop_after: Some(4),
+        ..TrainOptions::default()
+    };
+    run_train(&canonical, &parts, &cfg, &stop).unwrap();
+    let resume = TrainOptions {
+        resume: true,
+        ..TrainOptions::default()
+    };
+    run_train(&canonical, &parts, &cfg, &resume).unwrap();
+    assert_eq!(loss_columns(&whole), loss_columns(&parts));
+
+    let policy = Policy::load(&whole, Which::Last).unwrap();
+    let ds = canopy::dataset::Dataset::open(&canonical).unwrap();
+    let ep = ds.read_ingest_episode(1).unwrap();
+    let obs: Vec<RawObservation> = ep.frames[10..12]
+        .iter()
+        .map(|f| RawObservation {
+            points: f.points.clone(),
+            state: f.state,
+        })
+        .collect();
+    let a = policy.predict(&obs, 3, 1).unwrap();
+    let mut rng = ChaCha8Rng::seed_from_u64(0x7e57_0011);
+    let g: Se3 = random_se3(&mut rng, 0.5);
+    let moved: Vec<RawObservation> = obs.iter().map(|o| transform_obs(&g, o)).collect();
+    let b = policy.predict(&moved, 3, 1).unwrap();
+    let mut worst = 0.0f64;
+    for (ra, rb) in a.iter().zip(&b) {
+        let want = transform_absolute(&g, ra);
+        worst = (0..3)
+            .map(|i| (want[i] - f64::from(rb[i])).abs())
+            .fold(worst, f64::max);
+    }
+    eprintln!("learned: worst position change under a rigid motion {worst:e} m");
+    assert!(worst <= 4e-5, "{worst}");
+
+    // The trained VN, exported, is what canopy-canon loads as `[canon] vn_checkpoint`.
+    let file = root.join("vn.bpk");
+    policy.export_vn(&file).unwrap();
+    let cfg = canopy::model::VnEstimatorConfig {
+        hidden: 8,
+        layers: 1,
+        k: 10,
+    };
+    let est = VnFrameEstimator::from_file(cfg, &file, Precision::F64).unwrap();
+    let frame = est.estimate_one(&obs[1].points).unwrap();
+    assert!(canopy::geometry::is_rotation(&frame.rotation, 1e-9));
+    std::fs::remove_dir_all(&root).unwrap();
 }
