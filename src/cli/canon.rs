@@ -3,8 +3,6 @@
 
 use std::path::{Path, PathBuf};
 
-use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
-
 use super::CliError;
 use crate::canon::FrameEstimator;
 use crate::canon::select::in_group;
@@ -48,17 +46,9 @@ pub fn vn_estimator(pipeline: &Pipeline) -> Result<Option<Box<dyn FrameEstimator
 
 /// Runs the canon stage with a bar over frames (none with `quiet`) and returns its summary.
 pub fn run(args: &CanonArgs) -> Result<CanonSummary, CliError> {
-    let bar = ProgressBar::with_draw_target(
-        None,
-        if args.quiet {
-            ProgressDrawTarget::hidden()
-        } else {
-            ProgressDrawTarget::stderr()
-        },
-    );
-    bar.set_style(
-        ProgressStyle::with_template("canon [{bar:30}] {pos}/{len} frames {elapsed} (eta {eta})")
-            .unwrap_or_else(|_| ProgressStyle::default_bar()),
+    let bar = super::progress_bar(
+        args.quiet,
+        "canon [{bar:30}] {pos}/{len} frames {elapsed} (eta {eta})",
     );
     let inputs: Vec<&Path> = args.inputs.iter().map(|p| p.as_path()).collect();
     let vn = vn_estimator(&args.pipeline)?;

@@ -23,6 +23,21 @@ use crate::ingest::IngestError;
 use crate::model::ModelError;
 use crate::train::TrainError;
 
+/// A stage's progress bar on stderr (hidden with `quiet`) in the given indicatif template.
+pub fn progress_bar(quiet: bool, template: &str) -> indicatif::ProgressBar {
+    use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
+    let target = if quiet {
+        ProgressDrawTarget::hidden()
+    } else {
+        ProgressDrawTarget::stderr()
+    };
+    let bar = ProgressBar::with_draw_target(None, target);
+    bar.set_style(
+        ProgressStyle::with_template(template).unwrap_or_else(|_| ProgressStyle::default_bar()),
+    );
+    bar
+}
+
 /// Why a stage could not run. The causes keep their own text (the binaries print the chain).
 #[derive(Debug, thiserror::Error)]
 pub enum CliError {

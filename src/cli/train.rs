@@ -2,8 +2,6 @@
 
 use std::path::{Path, PathBuf};
 
-use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
-
 use super::CliError;
 use crate::config::TrainConfig;
 use crate::train::run::{TrainEvent, TrainOptions, TrainSummary, train};
@@ -18,19 +16,9 @@ pub struct TrainArgs {
 
 /// Trains (or resumes) with a bar over steps (none with `quiet`) and returns the summary.
 pub fn run(args: &TrainArgs) -> Result<TrainSummary, CliError> {
-    let bar = ProgressBar::with_draw_target(
-        None,
-        if args.quiet {
-            ProgressDrawTarget::hidden()
-        } else {
-            ProgressDrawTarget::stderr()
-        },
-    );
-    bar.set_style(
-        ProgressStyle::with_template(
-            "train [{bar:30}] {pos}/{len} steps {per_sec} {msg} {elapsed} (eta {eta})",
-        )
-        .unwrap_or_else(|_| ProgressStyle::default_bar()),
+    let bar = super::progress_bar(
+        args.quiet,
+        "train [{bar:30}] {pos}/{len} steps {per_sec} {msg} {elapsed} (eta {eta})",
     );
     let mut last_val: Option<f64> = None;
     let summary = train(

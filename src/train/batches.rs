@@ -173,21 +173,8 @@ pub fn make_learned_batch(
     };
     let mut mask = Vec::with_capacity(b * h);
     for w in windows {
-        let e = data.episodes.get(w.episode).ok_or_else(|| {
-            TrainError::Refused(format!("window of unknown episode {}", w.episode))
-        })?;
-        let row_err = |row: usize| {
-            let path = data
-                .dataset_of(e)
-                .map(|d| d.path.clone())
-                .unwrap_or_default();
-            move |source| TrainError::Row {
-                path,
-                episode: e.episode,
-                row,
-                source,
-            }
-        };
+        let e = data.episode_at(w.episode)?;
+        let row_err = |row: usize| data.row_error(e, row);
         for k in 0..to {
             let (r, _) = w.row(k);
             obs.points.extend_from_slice(rows(&e.points, r, n * 3));

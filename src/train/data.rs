@@ -12,6 +12,7 @@ use sha2::{Digest, Sha256};
 
 use super::error::TrainError;
 use crate::action::{ActionKind, STATE_DIM};
+use crate::canon::canonicalize::PoseError;
 use crate::canon::columns::{
     CANON_COLUMNS, COL_CANONICAL_ACTION, COL_CANONICAL_POINTS, COL_CANONICAL_STATE, COL_FLAGS,
     COL_NEIGHBORS, COL_ROTATION, COL_TRANSLATION,
@@ -88,6 +89,33 @@ impl TrainData {
     /// The dataset an episode came from.
     pub fn dataset_of(&self, episode: &EpisodeData) -> Option<&DatasetInfo> {
         self.datasets.get(episode.dataset)
+    }
+
+    /// Episode `index` of [`TrainData::episodes`] (a window's `episode`).
+    pub fn episode_at(&self, index: usize) -> Result<&EpisodeData, TrainError> {
+        self.episodes
+            .get(index)
+            .ok_or_else(|| TrainError::Refused(format!("window of unknown episode {index}")))
+    }
+
+    /// The error of a stored row of `episode` that the canon maps refuse, naming the dataset,
+    /// episode and row.
+    pub fn row_error(
+        &self,
+        episode: &EpisodeData,
+        row: usize,
+    ) -> impl FnOnce(PoseError) -> TrainError {
+        let path = self
+            .dataset_of(episode)
+            .map(|d| d.path.clone())
+            .unwrap_or_default();
+        let index = episode.episode;
+        move |source| TrainError::Row {
+            path,
+            episode: index,
+            row,
+            source,
+        }
     }
 }
 

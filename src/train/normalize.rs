@@ -16,9 +16,9 @@ use serde::{Deserialize, Serialize};
 
 use super::data::TrainData;
 use super::error::TrainError;
+use super::run_info::{read_json, write_json};
 use super::windows::{Window, WindowSpec, window_rows};
 use crate::action::{ActionKind, STATE_DIM};
-use crate::dataset::atomic::write_atomic;
 use crate::geometry::matrix_from_axis_angle;
 use crate::model::learned::IsotropicScales;
 
@@ -348,27 +348,12 @@ impl Normalizer {
         }
     }
 
-    /// Writes the normalizer as pretty JSON, atomically (`stats.json`).
+    /// Writes it as pretty JSON, atomically.
     pub fn save(&self, path: &Path) -> Result<(), TrainError> {
-        let text = serde_json::to_string_pretty(self).map_err(|source| TrainError::Json {
-            path: path.to_path_buf(),
-            source,
-        })?;
-        write_atomic(path, text.as_bytes()).map_err(|source| TrainError::Dataset {
-            path: path.to_path_buf(),
-            source,
-        })?;
-        Ok(())
+        write_json(path, self)
     }
 
     pub fn load(path: &Path) -> Result<Normalizer, TrainError> {
-        let text = std::fs::read(path).map_err(|source| TrainError::Io {
-            path: path.to_path_buf(),
-            source,
-        })?;
-        serde_json::from_slice(&text).map_err(|source| TrainError::Json {
-            path: path.to_path_buf(),
-            source,
-        })
+        read_json(path)
     }
 }

@@ -59,14 +59,7 @@ impl RunInfo {
 
     pub fn load(run: &Path) -> Result<RunInfo, TrainError> {
         let path = Self::path(run);
-        let text = std::fs::read_to_string(&path).map_err(|source| TrainError::Io {
-            path: path.clone(),
-            source,
-        })?;
-        let info: RunInfo = serde_json::from_str(&text).map_err(|source| TrainError::Json {
-            path: path.clone(),
-            source,
-        })?;
+        let info: RunInfo = read_json(&path)?;
         if info.format != RUN_FORMAT {
             return Err(TrainError::Refused(format!(
                 "{}: run format {} (this canopy reads {RUN_FORMAT})",

@@ -9,8 +9,8 @@ use serde::{Deserialize, Serialize};
 
 use super::data::TrainData;
 use super::error::TrainError;
+use super::run_info::{read_json, write_json};
 use super::seeds::{TAG_SPLIT, stream};
-use crate::dataset::atomic::write_atomic;
 
 /// One episode of the loaded datasets.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize, Deserialize)]
@@ -110,28 +110,12 @@ impl Split {
         Ok(())
     }
 
-    /// Writes `split.json` atomically.
+    /// Writes it as pretty JSON, atomically.
     pub fn save(&self, path: &Path) -> Result<(), TrainError> {
-        let text = serde_json::to_string_pretty(self).map_err(|source| TrainError::Json {
-            path: path.to_path_buf(),
-            source,
-        })?;
-        write_atomic(path, text.as_bytes()).map_err(|source| TrainError::Dataset {
-            path: path.to_path_buf(),
-            source,
-        })?;
-        Ok(())
+        write_json(path, self)
     }
 
-    /// Reads `split.json`.
     pub fn load(path: &Path) -> Result<Split, TrainError> {
-        let text = std::fs::read(path).map_err(|source| TrainError::Io {
-            path: path.to_path_buf(),
-            source,
-        })?;
-        serde_json::from_slice(&text).map_err(|source| TrainError::Json {
-            path: path.to_path_buf(),
-            source,
-        })
+        read_json(path)
     }
 }

@@ -181,22 +181,8 @@ pub fn window_rows(
     spec: &WindowSpec,
     q: usize,
 ) -> Result<WindowRows, TrainError> {
-    let e = data
-        .episodes
-        .get(w.episode)
-        .ok_or_else(|| TrainError::Refused(format!("window of unknown episode {}", w.episode)))?;
-    let row_err = |row: usize| {
-        let path = data
-            .dataset_of(e)
-            .map(|d| d.path.clone())
-            .unwrap_or_default();
-        move |source| TrainError::Row {
-            path,
-            episode: e.episode,
-            row,
-            source,
-        }
-    };
+    let e = data.episode_at(w.episode)?;
+    let row_err = |row: usize| data.row_error(e, row);
     let n = data.n_points;
     let qs = data.q_stored;
     if q == 0 || q > qs {
