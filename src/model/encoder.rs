@@ -230,14 +230,15 @@ impl AggEncoder {
     ) -> Result<Tensor<2>, ModelError> {
         self.check(&points, &neighbors)?;
         let e = self.embed(points);
-        let (grouped, _) = self.group(e, neighbors);
-        let local = self.local(grouped);
+        let projected = self.group_projected(e, neighbors);
+        let local = self.pre_block.forward(self.pre_mlp.norm.forward(projected));
         let pooled = local.max_dim(2).squeeze_dim::<3>(2);
         let global = self.global(pooled).max_dim(1).squeeze_dim::<2>(1);
         Ok(self.final_projection.forward(global))
     }
 
-    /// [`Self::forward`] keeping every stage (for parity checks and debugging).
+    /// [`Self::forward`] keeping every stage, in the official order of operations (for parity
+    /// checks and debugging; [`Self::forward`] reorders the grouping's linear algebra).
     pub fn forward_trace(
         &self,
         points: Tensor<3>,
@@ -301,6 +302,38 @@ impl AggEncoder {
         // cat[normalized neighbours, anchor repeated over q] (55).
         let grouped = Tensor::cat(vec![normalized, anchor.expand([b, n, q, d])], 3);
         (grouped, std)
+    }
+
+    /// Step 2 and `pre_mlp`'s Linear (step 3) in one, without materializing the `[B, N, q, 2D]`
+    /// grouping: that Linear is affine in the grouped features, so with `W = [W1; W2]` (the rows
+    /// for the normalized neighbours and for the anchor, burn's `[in, out]` layout), α, β the
+    /// grouper's affine and σ the per-cloud std,
+    /// `cat[α ⊙ (e_j − e_i)/(σ + ε) + β, e_i] W + b = (P_j − P_i)/(σ + ε) + (e_i W2 + β W1 + b)`
+    /// with `P = e diag(α) W1` computed once per point and gathered, instead of a
+    /// `[B·N·q, 2D] × [2D, 4D]` product (and its two backward products) on every pair. Exact in
+    /// real arithmetic; σ is computed as in [`Self::group`] (official 49-52). Returns the
+    /// pre-LayerNorm `[B, N, q, 4D]` of `pre_mlp`.
+    fn group_projected(&self, e: Tensor<3>, neighbors: Tensor<3, Int>) -> Tensor<4> {
+        let [b, n, d] = e.dims();
+        let linear = &self.pre_mlp.linear;
+        let weight = linear.weight.val(); // [2D, 4D]
+        let h = weight.dims()[1];
+        let w1 = weight.clone().narrow(0, 0, d);
+        let w2 = weight.narrow(0, d, d);
+        let alpha = self.affine_alpha.val().reshape([d, 1]);
+        let beta = self.affine_beta.val().reshape([1, d]);
+        // σ of the anchor-centred neighbour features (49-52), D wide.
+        let grouped = super::tensors::gather_neighbors(e.clone(), neighbors.clone());
+        let std = cloud_std(grouped - e.clone().unsqueeze_dim::<4>(2));
+        let inv = std.add_scalar(GROUP_STD_EPS).recip().reshape([b, 1, 1, 1]);
+        let rows = e.reshape([b * n, d]);
+        let p = rows.clone().matmul(w1.clone() * alpha).reshape([b, n, h]);
+        let mut anchor = rows.matmul(w2) + beta.matmul(w1);
+        if let Some(bias) = &linear.bias {
+            anchor = anchor + bias.val().reshape([1, h]);
+        }
+        let gathered = super::tensors::gather_neighbors(p.clone(), neighbors);
+        (gathered - p.unsqueeze_dim::<4>(2)) * inv + anchor.reshape([b, n, 1, h])
     }
 
     /// Steps 3-4 (110-113): `pre_mlp`, `pre_block` on every (point, neighbour) pair.

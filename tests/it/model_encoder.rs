@@ -136,8 +136,18 @@ fn the_aggregation_encoder_matches_the_official_outputs() {
     let err = relative_error(&got, &want.values);
     println!("encoder.out: relative error {err:.3e}");
     assert!(err <= PARITY, "encoder.out: {err:e}");
-    // forward and forward_trace are the same computation.
-    assert_eq!(encode(&model, &points, &nbr, &device), got);
+    // forward reorders the grouping's linear algebra (AggEncoder::group_projected): the same
+    // bound against the official output, and within f32 rounding of the official order.
+    let fast = encode(&model, &points, &nbr, &device);
+    let err = relative_error(&fast, &want.values);
+    let err_trace = relative_error(&fast, &got);
+    println!("encoder.out (forward): relative error {err:.3e}, {err_trace:.3e} from the trace");
+    assert!(err <= PARITY, "encoder.out (forward): {err:e}");
+    // measured 4.4e-7
+    assert!(
+        err_trace <= 1e-6,
+        "encoder.out (forward vs trace): {err_trace:e}"
+    );
 }
 
 #[test]
@@ -274,7 +284,9 @@ fn the_encoding_ignores_neighbour_order_and_point_order() {
     }
     let err = relative_error(&encode(&model, &new_points, &new_nbr, &device), &base);
     println!("point order: relative change {err:.3e}");
-    assert!(err <= TIE, "point order: {err:e}");
+    // The gathered per-point projections and σ's sums meet the points in another order
+    // (AggEncoder::group_projected; burn-flex's SIMD reductions): measured 3.3e-7.
+    assert!(err <= 4.0 * TIE, "point order: {err:e}");
 }
 
 /// On an autodiff device, a loss of both modules' outputs reaches every parameter (the loaded
