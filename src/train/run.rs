@@ -117,7 +117,9 @@ pub fn train(
     let head = net::head_spec(&info)?;
     let scheduler = net::scheduler(cfg)?;
     let mode = FrameMode::of(&info, &normalizer)?;
-    let mut learner = if options.resume {
+    // A run killed before its first checkpoint resumes from step 0 (what it would have drawn
+    // then is a function of the seed, so that is exact too).
+    let mut learner = if options.resume && run.join(checkpoint::LAST).exists() {
         Learner::resumed(run, &info, &ad)?
     } else {
         Learner::fresh(&info, &ad)?

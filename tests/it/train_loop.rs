@@ -210,7 +210,22 @@ fn an_interrupted_run_resumes_to_the_same_losses() {
     let (a, b) = (loss_columns(&whole), loss_columns(&parts));
     assert_eq!(a.len(), 13);
     assert_eq!(a, b);
-    // Training into an existing run is refused; so is resuming on changed data.
+    // A run killed before its first checkpoint (run files written, no last.json) resumes from
+    // step 0 to the same losses.
+    let early = root.join("early");
+    let stop_at_zero = TrainOptions {
+        stop_after: Some(0),
+        ..TrainOptions::default()
+    };
+    run_train(&canonical, &early, &cfg, &stop_at_zero).unwrap();
+    assert!(!early.join("last.json").exists());
+    let resume = TrainOptions {
+        resume: true,
+        ..TrainOptions::default()
+    };
+    run_train(&canonical, &early, &cfg, &resume).unwrap();
+    assert_eq!(loss_columns(&early), a);
+    // Training into an existing run is refused.
     let again = run_train(&canonical, &parts, &cfg, &TrainOptions::default());
     assert!(
         matches!(&again, Err(TrainError::Refused(m)) if m.contains("--resume")),
