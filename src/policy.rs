@@ -43,7 +43,9 @@ pub struct Policy {
     head: HeadSpec,
     scheduler: DdimScheduler,
     normalizer: Normalizer,
-    estimator: Box<dyn FrameEstimator>,
+    /// The canon stage's estimator (precomputed-rotation runs; a learned run's frames come
+    /// from its own VN).
+    estimator: Option<Box<dyn FrameEstimator>>,
     device: Device,
     checkpoint: PathBuf,
 }
@@ -61,7 +63,10 @@ impl Policy {
         let net = checkpoint::load_part(&checkpoint, Part::Ema, template)?;
         let head = net::head_spec(&info)?;
         let scheduler = net::scheduler(&info.train)?;
-        let estimator = canon_estimator(&info)?;
+        let estimator = match info.train.rotation {
+            RotationSource::Precomputed => Some(canon_estimator(&info)?),
+            RotationSource::Learned => None,
+        };
         Ok(Policy {
             info,
             net,
@@ -140,8 +145,10 @@ impl Policy {
             RotationSource::Precomputed => {
                 let clouds: Vec<&[[f32; 3]]> =
                     observations.iter().map(|o| o.points.as_slice()).collect();
-                let frames = self
-                    .estimator
+                let estimator = self.estimator.as_deref().ok_or_else(|| {
+                    TrainError::Refused("predict: the run has no canon estimator".into())
+                })?;
+                let frames = estimator
                     .estimate(&clouds)
                     .map_err(|e| TrainError::Refused(format!("predict: canonical frame: {e}")))?;
                 let last = frames
