@@ -34,10 +34,13 @@ pub fn decompress_file(src: &Path, dst: &Path) -> Result<(), BagError> {
             source,
         }
     })?;
-    let file = writer
+    // Flushed, not synced: the copy is read once and deleted with the `Bag`, so it needs no
+    // durability, and an fsync (plus the then-allocated blocks' discard on delete) cost ~7 ms
+    // per file (measured by the fuzz harness, tests/it/fuzz.rs).
+    writer
         .into_inner()
-        .map_err(|e| BagError::io(dst, e.into_error()))?;
-    file.sync_all().map_err(|e| BagError::io(dst, e))
+        .map(drop)
+        .map_err(|e| BagError::io(dst, e.into_error()))
 }
 
 #[cfg(test)]

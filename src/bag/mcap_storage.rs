@@ -10,6 +10,7 @@ use super::BagError;
 use mcap::records::Record;
 use mcap::sans_io::linear_reader::{LinearReadEvent, LinearReader, LinearReaderOptions};
 use mcap::sans_io::summary_reader::{SummaryReadEvent, SummaryReader, SummaryReaderOptions};
+use mcap::sans_io::{MessageReadEvent, MessageReader};
 use std::collections::BTreeMap;
 use std::io::{BufReader, Read, Seek};
 use std::path::{Path, PathBuf};
@@ -17,6 +18,23 @@ use std::path::{Path, PathBuf};
 /// No single record (outside a chunk's compressed data) may claim more than this: a corrupt
 /// length then fails cleanly instead of asking for an absurd allocation.
 const RECORD_LENGTH_LIMIT: usize = 1 << 30;
+
+/// Bytes handed to a reader per read request, at most. The readers ask for a whole record at
+/// once and the buffer is allocated before the read, so a corrupt length (anything below
+/// `RECORD_LENGTH_LIMIT`) would cost that much memory before the read finds the file's end:
+/// the fuzz harness (tests/it/fuzz.rs) found a 31 KB file that took 436 MB. Read in pieces,
+/// the buffer grows only with the bytes the file really has.
+const READ_SIZE: usize = 1 << 20;
+
+/// Reads into `buf` (retrying when interrupted: 0 bytes would mean the end of the file).
+fn read_some(f: &mut impl Read, buf: &mut [u8]) -> std::io::Result<usize> {
+    loop {
+        match f.read(buf) {
+            Err(e) if e.kind() == std::io::ErrorKind::Interrupted => continue,
+            r => return r,
+        }
+    }
+}
 
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct McapChannel {
@@ -92,8 +110,7 @@ fn read_summary(path: &Path) -> Result<Option<mcap::Summary>, BagError> {
     while let Some(event) = reader.next_event() {
         match event.map_err(mcap_err)? {
             SummaryReadEvent::ReadRequest(need) => {
-                let n = file
-                    .read(reader.insert(need))
+                let n = read_some(&mut file, reader.insert(need.min(READ_SIZE)))
                     .map_err(|e| BagError::io(path, e))?;
                 reader.notify_read(n);
             }
@@ -150,8 +167,7 @@ impl McapFile {
         while let Some(event) = reader.next_event() {
             match event {
                 Ok(LinearReadEvent::ReadRequest(need)) => {
-                    let n = f
-                        .read(reader.insert(need))
+                    let n = read_some(&mut f, reader.insert(need.min(READ_SIZE)))
                         .map_err(|e| BagError::io(&self.path, e))?;
                     reader.notify_read(n);
                 }
@@ -177,8 +193,7 @@ impl McapFile {
         while let Some(event) = reader.next_event() {
             let record = match event {
                 Ok(LinearReadEvent::ReadRequest(need)) => {
-                    let n = f
-                        .read(reader.insert(need))
+                    let n = read_some(&mut f, reader.insert(need.min(READ_SIZE)))
                         .map_err(|e| BagError::io(&self.path, e))?;
                     reader.notify_read(n);
                     continue;
@@ -242,11 +257,11 @@ impl McapFile {
     /// Streams the file's messages in file order.
     pub fn stream(&self) -> Result<McapStream, BagError> {
         let f = std::fs::File::open(&self.read_path).map_err(|e| BagError::io(&self.path, e))?;
-        let reader = mcap::io::MessageReader::new_with_options(
-            BufReader::with_capacity(1 << 16, f),
-            reader_options(),
-        );
-        Ok(McapStream { reader })
+        Ok(McapStream {
+            file: BufReader::with_capacity(1 << 16, f),
+            reader: MessageReader::new_with_options(reader_options()),
+            done: false,
+        })
     }
 }
 
@@ -279,22 +294,46 @@ pub struct McapItem {
     pub data: Vec<u8>,
 }
 
+/// The file's messages in file order. The sans-io reader is driven here, not through
+/// `mcap::io::MessageReader`, which hands it buffers of the whole requested size.
 pub struct McapStream {
-    reader: mcap::io::MessageReader<BufReader<std::fs::File>>,
+    file: BufReader<std::fs::File>,
+    reader: MessageReader,
+    done: bool,
 }
 
 impl McapStream {
     /// The next message, an error (after which the file yields nothing more), or the end.
     pub fn next_item(&mut self) -> Option<Result<McapItem, mcap::McapError>> {
-        let message = match self.reader.next()? {
-            Ok(m) => m,
-            Err(e) => return Some(Err(e)),
-        };
-        Some(Ok(McapItem {
-            channel: message.channel,
-            log_time: message.log_time,
-            publish_time: message.publish_time,
-            data: message.data.into_owned(),
-        }))
+        if self.done {
+            return None;
+        }
+        while let Some(event) = self.reader.next_event() {
+            match event {
+                Ok(MessageReadEvent::ReadRequest(need)) => {
+                    match read_some(&mut self.file, self.reader.insert(need.min(READ_SIZE))) {
+                        Ok(n) => self.reader.notify_read(n),
+                        Err(e) => {
+                            self.done = true;
+                            return Some(Err(e.into()));
+                        }
+                    }
+                }
+                Ok(MessageReadEvent::Message(message)) => {
+                    return Some(Ok(McapItem {
+                        channel: message.channel,
+                        log_time: message.log_time,
+                        publish_time: message.publish_time,
+                        data: message.data.into_owned(),
+                    }));
+                }
+                Err(e) => {
+                    self.done = true;
+                    return Some(Err(e));
+                }
+            }
+        }
+        self.done = true;
+        None
     }
 }

@@ -9,6 +9,7 @@ mod config;
 mod dataset;
 mod eval_metrics;
 mod faults_input;
+mod fuzz;
 mod geometry;
 mod ingest;
 mod inspect;
