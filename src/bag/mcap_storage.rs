@@ -7,10 +7,10 @@
 //! reader: memory follows the largest chunk, never the file size (no memory map).
 
 use super::BagError;
+use super::mcap_check::{check_record, check_summary};
 use mcap::records::Record;
 use mcap::sans_io::linear_reader::{LinearReadEvent, LinearReader, LinearReaderOptions};
 use mcap::sans_io::summary_reader::{SummaryReadEvent, SummaryReader, SummaryReaderOptions};
-use mcap::sans_io::{MessageReadEvent, MessageReader};
 use std::collections::BTreeMap;
 use std::io::{BufReader, Read, Seek};
 use std::path::{Path, PathBuf};
@@ -97,6 +97,11 @@ fn channel_from(ch: &mcap::Channel<'_>) -> McapChannel {
 fn read_summary(path: &Path) -> Result<Option<mcap::Summary>, BagError> {
     let mut file = std::fs::File::open(path).map_err(|e| BagError::io(path, e))?;
     let size = file.metadata().map_err(|e| BagError::io(path, e))?.len();
+    // A summary the mcap crate could not parse safely is as good as none: the scan reads it all.
+    if check_summary(&mut file, size).is_err() {
+        return Ok(None);
+    }
+    file.rewind().map_err(|e| BagError::io(path, e))?;
     let mcap_err = |source| BagError::Mcap {
         path: path.to_path_buf(),
         at: None,
@@ -172,7 +177,9 @@ impl McapFile {
                     reader.notify_read(n);
                 }
                 Ok(LinearReadEvent::Record { opcode, data }) => {
-                    if let Ok(Record::Header(h)) = mcap::parse_record(opcode, data) {
+                    if check_record(opcode, data).is_ok()
+                        && let Ok(Record::Header(h)) = mcap::parse_record(opcode, data)
+                    {
                         self.profile = Some(h.profile);
                         self.library = Some(h.library);
                     }
@@ -198,13 +205,14 @@ impl McapFile {
                     reader.notify_read(n);
                     continue;
                 }
-                Ok(LinearReadEvent::Record { opcode, data }) => mcap::parse_record(opcode, data),
-                Err(e) => Err(e),
+                Ok(LinearReadEvent::Record { opcode, data }) => check_record(opcode, data)
+                    .and_then(|()| mcap::parse_record(opcode, data).map_err(|e| e.to_string())),
+                Err(e) => Err(e.to_string()),
             };
             let record = match record {
                 Ok(r) => r,
                 Err(e) => {
-                    self.scan_error = Some(e.to_string());
+                    self.scan_error = Some(e);
                     break;
                 }
             };
@@ -259,7 +267,8 @@ impl McapFile {
         let f = std::fs::File::open(&self.read_path).map_err(|e| BagError::io(&self.path, e))?;
         Ok(McapStream {
             file: BufReader::with_capacity(1 << 16, f),
-            reader: MessageReader::new_with_options(reader_options()),
+            reader: LinearReader::new_with_options(reader_options()),
+            topics: BTreeMap::new(),
             done: false,
         })
     }
@@ -287,53 +296,78 @@ fn check_magic(read_path: &Path, label: &Path) -> Result<(), BagError> {
 
 /// A message as the MCAP file has it.
 pub struct McapItem {
-    /// Shared with the reader: no copy per message.
-    pub channel: std::sync::Arc<mcap::Channel<'static>>,
+    pub channel_id: u16,
+    /// The channel's topic, when its Channel record came before the message.
+    pub topic: Option<std::sync::Arc<str>>,
     pub log_time: u64,
     pub publish_time: u64,
     pub data: Vec<u8>,
 }
 
-/// The file's messages in file order. The sans-io reader is driven here, not through
-/// `mcap::io::MessageReader`, which hands it buffers of the whole requested size.
+/// Why the stream of a file ended early.
+#[derive(Debug)]
+pub enum McapStreamError {
+    Mcap(mcap::McapError),
+    /// A record whose fields claim more bytes than it has (see `mcap_check`).
+    Record(String),
+}
+
+/// The file's messages in file order, every record checked before it is parsed. Reads hand the
+/// reader at most `READ_SIZE` bytes.
 pub struct McapStream {
     file: BufReader<std::fs::File>,
-    reader: MessageReader,
+    reader: LinearReader,
+    /// Topic by channel id, from the Channel records read so far.
+    topics: BTreeMap<u16, std::sync::Arc<str>>,
     done: bool,
 }
 
 impl McapStream {
     /// The next message, an error (after which the file yields nothing more), or the end.
-    pub fn next_item(&mut self) -> Option<Result<McapItem, mcap::McapError>> {
+    pub fn next_item(&mut self) -> Option<Result<McapItem, McapStreamError>> {
         if self.done {
             return None;
         }
+        let item = self.next_inner();
+        if !matches!(item, Some(Ok(_))) {
+            self.done = true;
+        }
+        item
+    }
+
+    fn next_inner(&mut self) -> Option<Result<McapItem, McapStreamError>> {
         while let Some(event) = self.reader.next_event() {
-            match event {
-                Ok(MessageReadEvent::ReadRequest(need)) => {
+            let (opcode, data) = match event {
+                Ok(LinearReadEvent::ReadRequest(need)) => {
                     match read_some(&mut self.file, self.reader.insert(need.min(READ_SIZE))) {
                         Ok(n) => self.reader.notify_read(n),
-                        Err(e) => {
-                            self.done = true;
-                            return Some(Err(e.into()));
-                        }
+                        Err(e) => return Some(Err(McapStreamError::Mcap(e.into()))),
                     }
+                    continue;
                 }
-                Ok(MessageReadEvent::Message(message)) => {
+                Ok(LinearReadEvent::Record { opcode, data }) => (opcode, data),
+                Err(e) => return Some(Err(McapStreamError::Mcap(e))),
+            };
+            if let Err(reason) = check_record(opcode, data) {
+                return Some(Err(McapStreamError::Record(reason)));
+            }
+            match mcap::parse_record(opcode, data) {
+                Ok(Record::Channel(ch)) => {
+                    self.topics.insert(ch.id, ch.topic.into());
+                }
+                Ok(Record::Message { header, data }) => {
                     return Some(Ok(McapItem {
-                        channel: message.channel,
-                        log_time: message.log_time,
-                        publish_time: message.publish_time,
-                        data: message.data.into_owned(),
+                        channel_id: header.channel_id,
+                        topic: self.topics.get(&header.channel_id).cloned(),
+                        log_time: header.log_time,
+                        publish_time: header.publish_time,
+                        data: data.into_owned(),
                     }));
                 }
-                Err(e) => {
-                    self.done = true;
-                    return Some(Err(e));
-                }
+                Ok(_) => {}
+                Err(e) => return Some(Err(McapStreamError::Mcap(e))),
             }
         }
-        self.done = true;
         None
     }
 }

@@ -16,6 +16,7 @@
 mod compression;
 mod error;
 pub mod info;
+mod mcap_check;
 mod mcap_storage;
 pub mod metadata;
 mod open;

@@ -8,7 +8,7 @@
 //! the "message K of topic T" of every error text (see [`super::MessageAt`]). Filtering does not
 //! change it, since a topic is either read whole or not at all.
 
-use super::mcap_storage::{McapItem, McapStream};
+use super::mcap_storage::{McapItem, McapStream, McapStreamError};
 use super::sqlite::{SqliteItem, SqliteStream, StreamItem};
 use super::{Bag, BagError, MessageAt, OpenedFile, RawMessage, Storage, compression};
 use std::collections::BTreeSet;
@@ -157,16 +157,23 @@ impl<'a> Messages<'a> {
     fn step_mcap(
         &mut self,
         fi: usize,
-        item: Option<Result<McapItem, mcap::McapError>>,
+        item: Option<Result<McapItem, McapStreamError>>,
         path: PathBuf,
     ) -> Step {
         let item = match item {
             None => return Step::FileEnded(None),
-            Some(Err(source)) => {
+            Some(Err(McapStreamError::Mcap(source))) => {
                 return Step::FileEnded(Some(BagError::Mcap {
                     path,
                     at: Some(Box::new(self.here())),
                     source,
+                }));
+            }
+            Some(Err(McapStreamError::Record(reason))) => {
+                return Step::FileEnded(Some(BagError::Corrupt {
+                    path,
+                    at: Box::new(self.here()),
+                    reason,
                 }));
             }
             Some(Ok(item)) => item,
@@ -174,7 +181,7 @@ impl<'a> Messages<'a> {
         let Some(file) = self.bag.opened.get(fi) else {
             return Step::FileEnded(None);
         };
-        let topic = file.topic_map.get(&i64::from(item.channel.id)).copied();
+        let topic = file.topic_map.get(&i64::from(item.channel_id)).copied();
         // Filtered-out messages are not part of this stream: no index.
         if let (Some(t), Some(f)) = (topic, self.filter.as_ref())
             && !f.contains(&t)
@@ -184,7 +191,10 @@ impl<'a> Messages<'a> {
         let zstd = file.zstd;
         let (read, in_topic) = self.place(topic);
         let at = Box::new(MessageAt {
-            topic: Some(item.channel.topic.clone()),
+            // The bag's name for the topic; else the channel's, when the file declared it.
+            topic: topic
+                .and_then(|t| self.topic_name(t))
+                .or_else(|| item.topic.as_deref().map(str::to_owned)),
             index: in_topic,
             read,
         });
@@ -192,7 +202,7 @@ impl<'a> Messages<'a> {
             return Step::Item(Err(BagError::Corrupt {
                 path,
                 at,
-                reason: format!("channel {} is not in the file's summary", item.channel.id),
+                reason: format!("channel {} is not in the file's summary", item.channel_id),
             }));
         };
         let times = (

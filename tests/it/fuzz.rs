@@ -935,15 +935,52 @@ fn mcap_reader() {
     let _ = std::fs::remove_dir_all(&t.dir);
 }
 
-/// Found by the mcap target: a record header claiming 768 MB after the first records of a real
-/// 13 KB file (no summary left) made the reader allocate the claimed length before it found the
-/// end of the file. Under a 384 MB address-space limit `canopy-inspect` must still describe it,
-/// and the library must name the truncation in a warning.
+/// `canopy-inspect FILE` under a 384 MB address-space limit must succeed: what the mcap target
+/// found was not a panic but an allocation of a length the file claims (an abort wherever
+/// memory is short, which `catch_unwind` cannot catch).
+fn inspect_in_384mb(file: &Path) {
+    let out = std::process::Command::new("sh")
+        .arg("-c")
+        .arg("ulimit -v 393216 && exec \"$0\" \"$1\"")
+        .arg(env!("CARGO_BIN_EXE_canopy-inspect"))
+        .arg(file)
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}: {:?}: {}",
+        file.display(),
+        out.status,
+        String::from_utf8_lossy(&out.stderr)
+    );
+}
+
+/// The first record with opcode `op` (outside compressed chunks).
+fn first_record(b: &[u8], op: u8) -> (usize, usize) {
+    let mut records = Vec::new();
+    mcap_records(b, 8, b.len(), &mut records);
+    let r = records.iter().find(|r| r.op == op).unwrap();
+    (r.at, r.len as usize)
+}
+
+/// Found by the mcap target, three ways to make the reader allocate what a length claims:
+/// a record header claiming 768 MB after the first records of a 13 KB file (the reader buffered
+/// the claimed length before finding the end of the file), and a Schema whose name claims
+/// 4 GiB, in the summary or in a chunk (the mcap crate reserves a string's claimed length before
+/// reading it). Each must cost a warning or an error naming the file, not the memory.
 #[test]
-fn mcap_corrupt_record_length_is_not_allocated() {
-    let dir = temp_dir("fuzz", "mcap-length");
-    let real = repo("data_samples/real/bags/talker_mcap_v4/talker.mcap");
-    let mut b = std::fs::read(real).unwrap();
+fn mcap_claimed_lengths_are_not_allocated() {
+    let dir = temp_dir("fuzz", "mcap-lengths");
+    let talker = std::fs::read(repo("data_samples/real/bags/talker_mcap_v4/talker.mcap")).unwrap();
+    let named = |file: &Path, text: &str, what: &str| {
+        assert!(
+            text.contains(&file.display().to_string()) && text.contains(what),
+            "{text}"
+        );
+    };
+
+    // 1. Cut after three records, then a header claiming 768 MB.
+    let mut b = talker.clone();
     let mut records = Vec::new();
     mcap_records(&b, 8, b.len(), &mut records);
     b.truncate(records[3].at);
@@ -951,28 +988,54 @@ fn mcap_corrupt_record_length_is_not_allocated() {
     b.extend_from_slice(&0x3000_0000u64.to_le_bytes());
     let file = dir.join("claims-768MB.mcap");
     std::fs::write(&file, &b).unwrap();
+    let warnings = bag::open(&file).unwrap().warnings().join("\n");
+    named(&file, &warnings, "ended in the middle of a record");
+    inspect_in_384mb(&file);
 
+    // 2. The summary's Schema name claims 0xffff0000 bytes: the summary is not believed, the
+    //    data section is read instead (its messages all there).
+    let mut b = talker.clone();
+    let (at, _) = first_record(&b, 0x03);
+    b[at + 9 + 2..at + 9 + 6].copy_from_slice(&0xffff_0000u32.to_le_bytes());
+    let file = dir.join("summary-schema-4GiB.mcap");
+    std::fs::write(&file, &b).unwrap();
     let opened = bag::open(&file).unwrap();
-    let warning = opened.warnings().join("\n");
-    assert!(
-        warning.contains(&file.display().to_string())
-            && warning
-                .contains("reading stopped early (MCAP file ended in the middle of a record)"),
-        "{warning}"
+    let original = bag::open(repo("data_samples/real/bags/talker_mcap_v4/talker.mcap")).unwrap();
+    assert_eq!(opened.message_count(), original.message_count());
+    assert_eq!(
+        opened.messages().filter(|m| m.is_ok()).count() as u64,
+        original.message_count()
     );
-    let out = std::process::Command::new("sh")
-        .arg("-c")
-        .arg("ulimit -v 393216 && exec \"$0\" \"$1\"")
-        .arg(env!("CARGO_BIN_EXE_canopy-inspect"))
-        .arg(&file)
-        .output()
-        .unwrap();
-    assert!(
-        out.status.success(),
-        "{:?}: {}",
-        out.status,
-        String::from_utf8_lossy(&out.stderr)
+    inspect_in_384mb(&file);
+
+    // 3. The same in an uncompressed chunk of canopy's writer (CRCs zeroed, so it is parsed):
+    //    reading stops there with an error naming the file and the record.
+    let tiny = dir.join("tiny.mcap");
+    let options = McapWriterOptions {
+        compression: McapCompression::None,
+        ..McapWriterOptions::default()
+    };
+    let mut w = McapWriter::create(&tiny, options).unwrap();
+    tiny_episode(&mut w);
+    w.finish().unwrap();
+    let mut b = std::fs::read(&tiny).unwrap();
+    let (at, _) = first_record(&b, 0x03);
+    b[at + 9 + 2..at + 9 + 6].copy_from_slice(&0xffff_0000u32.to_le_bytes());
+    zero_crcs(&mut b);
+    let file = dir.join("chunk-schema-4GiB.mcap");
+    std::fs::write(&file, &b).unwrap();
+    let opened = bag::open(&file).unwrap();
+    let errors: Vec<String> = opened
+        .messages()
+        .filter_map(|m| m.err().map(|e| chain(&e)))
+        .collect();
+    assert_eq!(errors.len(), 1, "{errors:?}");
+    named(
+        &file,
+        &errors[0],
+        "field 1 of a record with opcode 0x03 claims more than",
     );
+    inspect_in_384mb(&file);
     let _ = std::fs::remove_dir_all(&dir);
 }
 
