@@ -15,9 +15,12 @@ use std::collections::BTreeMap;
 use std::io::{BufReader, Read, Seek};
 use std::path::{Path, PathBuf};
 
-/// No single record (outside a chunk's compressed data) may claim more than this: a corrupt
-/// length then fails cleanly instead of asking for an absurd allocation.
-const RECORD_LENGTH_LIMIT: usize = 1 << 30;
+/// No record, chunk or message may claim more than this: a corrupt length then fails cleanly
+/// instead of asking for an absurd allocation. The mcap crate fills a buffer of a compressed
+/// chunk's claimed record length before it finds the chunk too short, so this is also the memory
+/// a corrupt file can cost: at 1 GiB, a 1.9 KB file took 1 GB (found by tests/it/fuzz.rs). 256 MiB
+/// is still 8x a 4K float depth frame.
+const RECORD_LENGTH_LIMIT: usize = 256 << 20;
 
 /// Bytes handed to a reader per read request, at most. The readers ask for a whole record at
 /// once and the buffer is allocated before the read, so a corrupt length (anything below

@@ -14,8 +14,9 @@
 //! not end the run), with an error of the library's own types whose text says what failed: a
 //! CDR error names the ROS type being decoded, a bag error names the file. Decoding what was
 //! accepted must hold its invariants (re-encoding decodes to the same bytes; a decoded image
-//! has width x height samples). A failing input is saved under the temp dir and named in the
-//! failure; fixed ones live in `tests/data/fuzz/<target>/` and run in [`regressions`].
+//! has width x height samples). A failing input is saved under `$TMPDIR/canopy-fuzz/` and named
+//! in the failure; once fixed it becomes a test that builds it from a real input (see
+//! `mcap_claimed_lengths_are_not_allocated`).
 //!
 //! Quick by default (the same inputs on every run); `CANOPY_FUZZ_SECONDS=N` runs each target
 //! for N seconds instead and `CANOPY_FUZZ_SEED` changes the inputs (README, "Fuzzing").
@@ -935,13 +936,13 @@ fn mcap_reader() {
     let _ = std::fs::remove_dir_all(&t.dir);
 }
 
-/// `canopy-inspect FILE` under a 384 MB address-space limit must succeed: what the mcap target
+/// `canopy-inspect FILE` under a 192 MB address-space limit must succeed (it needs < 100 MB): what the mcap target
 /// found was not a panic but an allocation of a length the file claims (an abort wherever
 /// memory is short, which `catch_unwind` cannot catch).
-fn inspect_in_384mb(file: &Path) {
+fn inspect_in_192mb(file: &Path) {
     let out = std::process::Command::new("sh")
         .arg("-c")
-        .arg("ulimit -v 393216 && exec \"$0\" \"$1\"")
+        .arg("ulimit -v 196608 && exec \"$0\" \"$1\"")
         .arg(env!("CARGO_BIN_EXE_canopy-inspect"))
         .arg(file)
         .output()
@@ -963,11 +964,13 @@ fn first_record(b: &[u8], op: u8) -> (usize, usize) {
     (r.at, r.len as usize)
 }
 
-/// Found by the mcap target, three ways to make the reader allocate what a length claims:
-/// a record header claiming 768 MB after the first records of a 13 KB file (the reader buffered
-/// the claimed length before finding the end of the file), and a Schema whose name claims
-/// 4 GiB, in the summary or in a chunk (the mcap crate reserves a string's claimed length before
-/// reading it). Each must cost a warning or an error naming the file, not the memory.
+/// Found by the mcap target, four ways to make the reader allocate what a length claims: a
+/// record header claiming 224 MB after the first records of a 13 KB file (the reader buffered
+/// the claimed length before finding the end of the file); a Schema whose name claims 4 GiB, in
+/// the summary or in a chunk (the mcap crate reserves a string's claimed length before reading
+/// it); a record in a compressed chunk claiming 768 MB (the crate fills a buffer that long before
+/// it finds the chunk too short). Each must cost a warning or an error naming the file, not the
+/// memory.
 #[test]
 fn mcap_claimed_lengths_are_not_allocated() {
     let dir = temp_dir("fuzz", "mcap-lengths");
@@ -979,18 +982,18 @@ fn mcap_claimed_lengths_are_not_allocated() {
         );
     };
 
-    // 1. Cut after three records, then a header claiming 768 MB.
+    // 1. Cut after three records, then a header claiming 224 MB.
     let mut b = talker.clone();
     let mut records = Vec::new();
     mcap_records(&b, 8, b.len(), &mut records);
     b.truncate(records[3].at);
     b.push(0x00);
-    b.extend_from_slice(&0x3000_0000u64.to_le_bytes());
-    let file = dir.join("claims-768MB.mcap");
+    b.extend_from_slice(&0x0e00_0000u64.to_le_bytes());
+    let file = dir.join("claims-224MB.mcap");
     std::fs::write(&file, &b).unwrap();
     let warnings = bag::open(&file).unwrap().warnings().join("\n");
     named(&file, &warnings, "ended in the middle of a record");
-    inspect_in_384mb(&file);
+    inspect_in_192mb(&file);
 
     // 2. The summary's Schema name claims 0xffff0000 bytes: the summary is not believed, the
     //    data section is read instead (its messages all there).
@@ -1006,7 +1009,7 @@ fn mcap_claimed_lengths_are_not_allocated() {
         opened.messages().filter(|m| m.is_ok()).count() as u64,
         original.message_count()
     );
-    inspect_in_384mb(&file);
+    inspect_in_192mb(&file);
 
     // 3. The same in an uncompressed chunk of canopy's writer (CRCs zeroed, so it is parsed):
     //    reading stops there with an error naming the file and the record.
@@ -1035,7 +1038,34 @@ fn mcap_claimed_lengths_are_not_allocated() {
         &errors[0],
         "field 1 of a record with opcode 0x03 claims more than",
     );
-    inspect_in_384mb(&file);
+    inspect_in_192mb(&file);
+
+    // 4. The first record in a zstd chunk claims 768 MB; the summary cut off, so that opening
+    //    scans the chunk.
+    let tiny = dir.join("tiny-zstd.mcap");
+    let mut w = McapWriter::create(&tiny, McapWriterOptions::default()).unwrap();
+    tiny_episode(&mut w);
+    w.finish().unwrap();
+    let b = std::fs::read(&tiny).unwrap();
+    let (at, len) = first_record(&b, OP_CHUNK);
+    let c = at + 9;
+    // Times, uncompressed size, crc, compression; then the records' length and bytes.
+    let head_len = 32 + le_u32(&b, c + 28).unwrap() as usize;
+    let mut inner = zstd::stream::decode_all(&b[c + head_len + 8..c + len]).unwrap();
+    inner[1..9].copy_from_slice(&0x3000_0000u64.to_le_bytes());
+    let packed = zstd::bulk::compress(&inner, 3).unwrap();
+    let mut body = b[c..c + head_len].to_vec();
+    body[24..28].fill(0);
+    body.extend_from_slice(&(packed.len() as u64).to_le_bytes());
+    body.extend_from_slice(&packed);
+    let mut b = b[..c].to_vec();
+    b[at + 1..at + 9].copy_from_slice(&(body.len() as u64).to_le_bytes());
+    b.extend_from_slice(&body);
+    let file = dir.join("chunk-record-768MB.mcap");
+    std::fs::write(&file, &b).unwrap();
+    let warnings = bag::open(&file).unwrap().warnings().join("\n");
+    named(&file, &warnings, "reading stopped early");
+    inspect_in_192mb(&file);
     let _ = std::fs::remove_dir_all(&dir);
 }
 
@@ -1189,42 +1219,4 @@ fn sqlite_reader() {
     );
     let _ = std::fs::remove_dir_all(&t.dir);
     let _ = std::fs::remove_dir_all(&edits);
-}
-
-// ---------------------------------------------------------------------------------------------
-// Regressions: every input the fuzzer once failed on, fixed since
-
-/// The committed failing inputs of each target (`tests/data/fuzz/<target>/`), run again.
-#[test]
-fn regressions() {
-    let metadata = MetadataTarget::new("regress-metadata");
-    let mcap = StorageTarget::new("regress-mcap", "mcap");
-    let db3 = StorageTarget::new("regress-db3", "db3");
-    let mut ran = 0;
-    let targets: [(&str, &Run<'_>); 4] = [
-        ("cdr", &cdr_run),
-        ("metadata", &|b| metadata.run(b)),
-        ("mcap", &|b| mcap.run(b)),
-        ("db3", &|b| db3.run(b)),
-    ];
-    for (target, run) in targets {
-        let dir = repo("tests/data/fuzz").join(target);
-        let Ok(entries) = std::fs::read_dir(&dir) else {
-            continue;
-        };
-        for e in entries {
-            let path = e.unwrap().path();
-            let input = std::fs::read(&path).unwrap();
-            let verdict = catch_unwind(AssertUnwindSafe(|| run(&input)));
-            match verdict {
-                Ok(Ok(_)) => ran += 1,
-                Ok(Err(problem)) => panic!("{}: {problem}", path.display()),
-                Err(p) => panic!("{}: panic: {}", path.display(), panic_text(&*p)),
-            }
-        }
-    }
-    eprintln!("fuzz regressions: {ran} inputs");
-    for d in [&metadata.dir, &mcap.dir, &db3.dir] {
-        let _ = std::fs::remove_dir_all(d);
-    }
 }
