@@ -4,8 +4,9 @@
 //! The crate (0.26, through binrw) reserves a string's claimed length, up to 4 GiB, before it
 //! reads the string; where memory is short (a small robot computer, `ulimit -v`, overcommit
 //! off) that aborts the whole process, which no `catch_unwind` can turn into one bag's failure.
-//! Found by the fuzz harness (tests/it/fuzz.rs, issue 12): a Schema record in a 13 KB file
-//! asked for 4,294,901,780 bytes. Layouts from the MCAP specification, records section.
+//! Found by the fuzz harness (tests/it/fuzz.rs, issue 12): the summary's Schema record of a
+//! mutated real bag asked for 4,294,901,780 bytes. Layouts from the MCAP specification, records
+//! section.
 
 use std::io::{Read, Seek, SeekFrom};
 
@@ -31,12 +32,16 @@ fn layout(op: u8) -> &'static [Field] {
         0x01 => &[Bytes32, Bytes32],                   // Header
         0x03 => &[U16, Bytes32, Bytes32, Bytes32],     // Schema
         0x04 => &[U16, U16, Bytes32, Bytes32, StrMap], // Channel
+        // A chunk is unpacked by the reader itself, which checks it; one found inside a chunk's
+        // records is handed on as a record (the fuzz harness found its compression name
+        // claiming 4 GB).
+        0x06 => &[U64, U64, U64, U32, Bytes32, Bytes64], // Chunk
         0x08 => &[U64, U64, U64, U64, FixedMap, U64, Bytes32, U64, U64], // ChunkIndex
         0x09 => &[U64, U64, Bytes32, Bytes32, Bytes64, U32], // Attachment
         0x0a => &[U64, U64, U64, U64, U64, Bytes32, Bytes32], // AttachmentIndex
         0x0b => &[U64, U16, U32, U32, U32, U32, U64, U64, FixedMap], // Statistics
-        0x0c => &[Bytes32, StrMap],                    // Metadata
-        0x0d => &[U64, U64, Bytes32],                  // MetadataIndex
+        0x0c => &[Bytes32, StrMap],                      // Metadata
+        0x0d => &[U64, U64, Bytes32],                    // MetadataIndex
         _ => &[],
     }
 }
@@ -177,6 +182,10 @@ mod tests {
         map.extend_from_slice(&9u32.to_le_bytes());
         ch.extend(string(&map));
         assert!(check_record(0x04, &ch).is_err());
+        // A chunk whose compression name claims 4 GB.
+        let mut chunk = vec![0u8; 28];
+        chunk.extend_from_slice(&0xf5ab_0000u32.to_le_bytes());
+        assert!(check_record(0x06, &chunk).is_err());
         // Records without strings are not checked.
         assert_eq!(check_record(0x05, &[]), Ok(()));
     }
