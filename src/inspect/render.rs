@@ -156,13 +156,23 @@ impl Image {
 
     /// Encodes the image as an 8-bit RGB PNG into `w`.
     pub fn write_png<W: Write>(&self, w: W) -> Result<(), png::EncodingError> {
-        let mut enc = png::Encoder::new(w, self.width, self.height);
-        enc.set_color(png::ColorType::Rgb);
-        enc.set_depth(png::BitDepth::Eight);
-        let mut writer = enc.write_header()?;
-        writer.write_image_data(&self.to_bytes())?;
-        writer.finish()
+        write_rgb_png(w, self.width, self.height, &self.to_bytes())
     }
+}
+
+/// Encodes `rgb` (row-major 8-bit RGB, `width` x `height`) as a PNG into `w`.
+pub fn write_rgb_png<W: Write>(
+    w: W,
+    width: u32,
+    height: u32,
+    rgb: &[u8],
+) -> Result<(), png::EncodingError> {
+    let mut enc = png::Encoder::new(w, width, height);
+    enc.set_color(png::ColorType::Rgb);
+    enc.set_depth(png::BitDepth::Eight);
+    let mut writer = enc.write_header()?;
+    writer.write_image_data(rgb)?;
+    writer.finish()
 }
 
 /// The largest figure canopy draws (64 Mpx, 192 MB of RGB).

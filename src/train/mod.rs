@@ -11,6 +11,7 @@ pub mod error;
 pub mod metrics;
 pub mod net;
 pub mod normalize;
+pub mod plot;
 pub mod run;
 pub mod run_info;
 pub mod seeds;

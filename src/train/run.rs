@@ -19,7 +19,8 @@ use super::data::{self, TrainData};
 use super::ema::Ema;
 use super::metrics::{self, Metrics, MetricsRow};
 use super::normalize::Normalizer;
-use super::run_info::{RUN_FORMAT, RunDataset, RunInfo, SPLIT_FILE, STATS_FILE};
+use super::plot::{self, PlotLabels};
+use super::run_info::{PLOT_FILE, RUN_FORMAT, RunDataset, RunInfo, SPLIT_FILE, STATS_FILE};
 use super::seeds::{TAG_INIT, TAG_NOISE, TAG_TIMESTEP, TAG_VAL, stream};
 use super::split::{Split, split_episodes};
 use super::windows::{Window, WindowSpec, windows};
@@ -32,7 +33,7 @@ use crate::dataset::layout::CANON_META_PATH;
 use crate::error_text::chain;
 use crate::model::ddim::DdimScheduler;
 use crate::model::learned::IsotropicScales;
-use crate::model::policy_net::{HeadSpec, LossInputs, ObsShape, Observation, PolicyNet};
+use crate::model::policy_net::{HeadSpec, LossInputs, LossKind, ObsShape, Observation, PolicyNet};
 use crate::model::schedule::{EmaConfig, lr_factor};
 
 /// How a run is started.
@@ -141,6 +142,20 @@ pub fn train(
         steps: total,
     });
 
+    let (head_name, action_name) = (format!("{:?}", cfg.head), format!("{:?}", info.action));
+    let plot_labels = PlotLabels {
+        title: format!(
+            "canopy-train {} ({} head, {} actions)",
+            run.display(),
+            head_name.to_lowercase(),
+            action_name.to_lowercase()
+        ),
+        loss: match head.loss {
+            LossKind::L1 => "L1 loss (normalized actions)",
+            LossKind::Mse => "MSE loss (normalized actions)",
+        }
+        .to_string(),
+    };
     let shared = Arc::new(data);
     let validation = Validation {
         mode: &mode,
@@ -236,7 +251,7 @@ pub fn train(
                 });
             }
             let best = learner.save(run, cfg, val_loss)?;
-            // plot::write_loss_plot(&run.join(PLOT_FILE), &metrics::read(run)?)?;
+            plot::write_loss_plot(&run.join(PLOT_FILE), &plot_labels, &metrics::read(run)?)?;
             on_event(&TrainEvent::Checkpoint { step: done, best });
             if out_of_time {
                 break;

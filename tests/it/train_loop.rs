@@ -90,6 +90,7 @@ fn validation_loss_halves_and_the_policy_predicts_equivariantly() {
     for f in ["run.json", "split.json", "stats.json"] {
         assert!(run.join(f).is_file(), "{f}");
     }
+    check_loss_plot(&run.join("loss.png"), &s);
 
     // The policy: the executed rows of a held-out window, and the same after a random rigid
     // motion of the raw observations (pca so3 frames move with the cloud, so the actions must
@@ -125,6 +126,45 @@ fn validation_loss_halves_and_the_policy_predicts_equivariantly() {
         }
     }
     std::fs::remove_dir_all(&root).unwrap();
+}
+
+/// `loss.png`: a 960 x 600 RGB PNG with the training curve (blue), the validation points (red,
+/// one filled circle per validation) and text; the validation curve falls, so its last point is
+/// drawn lower than its first (rows counted from the top).
+fn check_loss_plot(path: &Path, s: &TrainSummary) {
+    let decoder = png::Decoder::new(std::io::BufReader::new(std::fs::File::open(path).unwrap()));
+    let mut reader = decoder.read_info().unwrap();
+    let mut buf = vec![0; reader.output_buffer_size().unwrap()];
+    let info = reader.next_frame(&mut buf).unwrap();
+    assert_eq!((info.width, info.height), (960, 600));
+    assert_eq!(info.color_type, png::ColorType::Rgb);
+    let px = |c: [u8; 3]| {
+        buf.chunks_exact(3)
+            .enumerate()
+            .filter(move |(_, p)| *p == c)
+            .map(|(i, _)| (i % 960, i / 960))
+    };
+    let blue = px([31, 119, 180]).count();
+    let red: Vec<(usize, usize)> = px([214, 39, 40]).collect();
+    let dark = px([0, 0, 0]).count();
+    assert!(blue > 400, "{blue} training-curve pixels");
+    assert!(red.len() > 5 * 40, "{} validation pixels", red.len());
+    assert!(dark > 1000, "{dark} black pixels (axes, text)");
+    // The leftmost and rightmost red pixels are the first and last validation points (the
+    // legend's red sample sits at the upper right, so take the plot's lower-left part only).
+    let first = red.iter().filter(|p| p.0 < 200).map(|p| p.1).min().unwrap();
+    let last_x = red.iter().map(|p| p.0).filter(|&x| x < 900).max().unwrap();
+    let last = red
+        .iter()
+        .filter(|p| p.0 + 6 >= last_x)
+        .map(|p| p.1)
+        .max()
+        .unwrap();
+    assert!(s.val_losses[4].1 < s.val_losses[0].1);
+    assert!(
+        last > first,
+        "the last validation point (row {last}) below the first (row {first})"
+    );
 }
 
 fn transform_point(g: &Se3, p: &[f32; 3]) -> [f32; 3] {
