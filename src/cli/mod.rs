@@ -2,7 +2,7 @@
 //! stage's binary and `canopy run` call the same functions and cannot drift apart.
 //!
 //! - [`stages`]: the typed [`Stage`]s in pipeline order, where each writes, and running one.
-//! - [`ingest`], [`canon`], [`train`]: one stage with progress bars, returning its summary.
+//! - [`ingest`], [`canon`], [`train`], [`eval`]: one stage with progress bars, returning its summary.
 //!
 //! Printing: summaries come back as values and as text ([`ingest::report`], [`canon::report`])
 //! and the binaries print them, so the library still writes nothing to stdout and the lines can
@@ -11,6 +11,7 @@
 //! and a failed bag's line above them as it happens (the report lists it again).
 
 pub mod canon;
+pub mod eval;
 pub mod ingest;
 pub mod stages;
 pub mod train;
@@ -19,6 +20,8 @@ pub use stages::{Outcome, Stage};
 
 use crate::canon::CanonError;
 use crate::config::ConfigError;
+use crate::dataset::DatasetError;
+use crate::eval::EvalError;
 use crate::ingest::IngestError;
 use crate::model::ModelError;
 use crate::train::TrainError;
@@ -51,7 +54,18 @@ pub enum CliError {
     Config(#[from] ConfigError),
     #[error(transparent)]
     Train(#[from] TrainError),
+    /// Boxed: the evaluation's errors carry a path and a row beside their cause.
+    #[error(transparent)]
+    Eval(Box<EvalError>),
+    #[error(transparent)]
+    Dataset(#[from] DatasetError),
     /// A command-line argument or the inputs it names.
     #[error("{0}")]
     Usage(String),
+}
+
+impl From<EvalError> for CliError {
+    fn from(e: EvalError) -> Self {
+        CliError::Eval(Box::new(e))
+    }
 }

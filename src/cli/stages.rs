@@ -6,6 +6,8 @@ use std::path::PathBuf;
 
 use super::CliError;
 use crate::config::Pipeline;
+use crate::eval::run::EvalOptions;
+use crate::train::checkpoint::Which;
 use crate::train::run::TrainOptions;
 use crate::train::run_info::RunInfo;
 
@@ -143,6 +145,27 @@ pub fn run_stage(stage: Stage, pipeline: &Pipeline, quiet: bool) -> Result<Outco
                 complete: true,
             })
         }
-        Stage::Eval => Ok(Outcome::NotImplemented),
+        Stage::Eval => {
+            // The trained run on the canonical dataset's validation episodes, plain and under
+            // the [eval] group's motions (issue 11, "Build" 5).
+            let out = Stage::Eval.dir(pipeline).join(super::eval::EVAL_FILE);
+            let args = super::eval::EvalArgs {
+                run: Stage::Train.dir(pipeline),
+                datasets: vec![Stage::Canon.dir(pipeline)],
+                episodes: super::eval::Episodes::Val,
+                checkpoint: Which::Best,
+                options: EvalOptions {
+                    seed: pipeline.eval.seed,
+                    transform: Some(super::eval::transform_of(&pipeline.eval)),
+                },
+                out: out.clone(),
+                quiet,
+            };
+            let result = super::eval::run(&args)?;
+            Ok(Outcome::Done {
+                report: super::eval::report(&result, &out),
+                complete: true,
+            })
+        }
     }
 }

@@ -3,5 +3,7 @@
 
 pub mod error;
 pub mod metrics;
+pub mod run;
+pub mod transform;
 
 pub use error::EvalError;

@@ -13,6 +13,10 @@ pub const TAG_VAL: u64 = 0x5641_4c21; // "VAL!"
 pub const TAG_SPLIT: u64 = 0x5350_4c54; // "SPLT"
 pub const TAG_INIT: u64 = 0x494e_4954; // "INIT"
 pub const TAG_SAMPLE: u64 = 0x534d_504c; // "SMPL"
+/// `canopy-eval`: the noise index of a window (dataset, episode, frame).
+pub const TAG_EVAL_NOISE: u64 = 0x4556_4e53; // "EVNS"
+/// `canopy-eval --transform`: the rigid motion of (dataset, episode, repeat).
+pub const TAG_EVAL_TRANSFORM: u64 = 0x4556_5446; // "EVTF"
 
 /// SplitMix64's finalizer: a bijection of u64 that spreads nearby inputs far apart.
 fn splitmix(mut z: u64) -> u64 {

@@ -144,6 +144,33 @@ pub fn windows(data: &TrainData, episodes: &[EpisodeRef], spec: &WindowSpec) -> 
     out
 }
 
+/// One window per frame of episode `index` of `data` (the evaluation's windows, issue 11 "Build"
+/// 1): frame t is window row n_obs - 1, the observation rows before it padded at the segment's
+/// start exactly as training windows are, and t runs over every row of every segment, including
+/// the last n_action - 1 that no training window ends on ([`Window::row`]'s real flag then drops
+/// the rows past the segment's end).
+pub fn frame_windows(data: &TrainData, index: usize, spec: &WindowSpec) -> Vec<Window> {
+    let Some(e) = data.episodes.get(index) else {
+        return Vec::new();
+    };
+    let fps = data
+        .datasets
+        .get(e.dataset)
+        .map_or(f64::INFINITY, |d| d.fps);
+    let mut out = Vec::new();
+    for (s0, s1) in segments(&e.timestamp, fps) {
+        for t in s0..s1 {
+            out.push(Window {
+                episode: index,
+                start: signed(t) - spec.pad_before(),
+                seg_start: s0,
+                seg_end: s1,
+            });
+        }
+    }
+    out
+}
+
 /// One window's rows as the model sees them, before normalization.
 #[derive(Debug, Clone, PartialEq)]
 pub struct WindowRows {

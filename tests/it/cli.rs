@@ -37,10 +37,11 @@ fn stages_in_order_and_their_directories() {
         Stage::Eval.not_implemented_line(),
         "eval: not implemented yet"
     );
-    assert_eq!(
-        run_stage(Stage::Eval, &p, true).unwrap(),
-        Outcome::NotImplemented
-    );
+    // Eval is built: without a trained run it says which run is missing.
+    match run_stage(Stage::Eval, &p, true) {
+        Err(CliError::Train(e)) => assert!(e.to_string().contains("/data/out/train"), "{e}"),
+        other => panic!("{other:?}"),
+    }
 }
 
 #[test]

@@ -8,6 +8,7 @@ mod cloud;
 mod config;
 mod dataset;
 mod eval_metrics;
+mod eval_run;
 mod faults_input;
 mod geometry;
 mod ingest;

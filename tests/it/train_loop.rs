@@ -31,7 +31,7 @@ fn sample_canonical(root: &Path) -> (Pipeline, PathBuf) {
 }
 
 /// A tiny network that trains in seconds on 2 cores.
-fn tiny(steps: usize, checkpoint_every: usize) -> TrainConfig {
+pub fn tiny(steps: usize, checkpoint_every: usize) -> TrainConfig {
     TrainConfig {
         encoder_hidden: 8,
         down_dims: vec![16, 32],
