@@ -245,7 +245,10 @@ fn table(title: &str, c: &Condition) -> String {
 /// the ratio row; then where `eval.json` went.
 pub fn report(r: &EvalResult, out: &Path) -> String {
     let mut text = table(
-        &format!("eval: {} (seed {})", r.checkpoint, r.seed),
+        &format!(
+            "eval: {} (seed {}), {:.1} s",
+            r.checkpoint, r.seed, r.seconds
+        ),
         &r.plain(),
     );
     if let (Some(t), Some(c)) = (&r.transform, &r.transformed) {
@@ -259,11 +262,22 @@ pub fn report(r: &EvalResult, out: &Path) -> String {
             c,
         ));
         if let Some(q) = &r.ratio {
+            let ratios = [
+                q.position_error_mm,
+                q.rotation_error_deg,
+                q.gripper_error_mm,
+            ];
+            let deviation = ratios
+                .iter()
+                .flatten()
+                .map(|v| (v - 1.0).abs())
+                .fold(None, |m: Option<f64>, d| Some(m.map_or(d, |m| m.max(d))));
             text.push_str(&format!(
-                "eval: ratio transformed / plain: position {}, rotation {}, gripper {}\n",
-                cell(q.position_error_mm, 6),
-                cell(q.rotation_error_deg, 6),
-                cell(q.gripper_error_mm, 6)
+                "eval: ratio transformed / plain: position {}, rotation {}, gripper {} (max |ratio - 1| {})\n",
+                cell(q.position_error_mm, 7),
+                cell(q.rotation_error_deg, 7),
+                cell(q.gripper_error_mm, 7),
+                deviation.map_or_else(|| "-".into(), |d| format!("{d:.1e}"))
             ));
         }
     }

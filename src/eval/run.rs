@@ -82,6 +82,9 @@ pub struct EvalResult {
     /// Transformed / plain overall means, per metric (`null` below 1e-9).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub ratio: Option<Ratio>,
+    /// Wall time of the evaluation (every condition), seconds.
+    #[serde(default)]
+    pub seconds: f64,
 }
 
 impl EvalResult {
@@ -122,6 +125,7 @@ pub fn evaluate(
     options: &EvalOptions,
     progress: &mut dyn FnMut(EvalEvent),
 ) -> Result<EvalResult, EvalError> {
+    let started = std::time::Instant::now();
     check_compatible(policy, data)?;
     let spec = WindowSpec::of(&policy.info().train);
     let selected = episodes
@@ -189,6 +193,7 @@ pub fn evaluate(
         transform: options.transform,
         transformed,
         ratio,
+        seconds: started.elapsed().as_secs_f64(),
     })
 }
 
