@@ -5,7 +5,7 @@ use std::path::{Path, PathBuf};
 
 use super::CliError;
 use crate::config::{EvalConfig, Group};
-use crate::dataset::atomic::{create_dir_all, write_atomic};
+use crate::dataset::atomic::create_dir_all;
 use crate::eval::metrics::Summary;
 use crate::eval::run::{
     Condition, EpisodeSummary, EvalEvent, EvalOptions, EvalResult, TransformSpec, evaluate,
@@ -14,7 +14,7 @@ use crate::eval::transform::TransformGroup;
 use crate::policy::Policy;
 use crate::train::checkpoint::Which;
 use crate::train::data::{TrainData, load};
-use crate::train::run_info::SPLIT_FILE;
+use crate::train::run_info::{SPLIT_FILE, write_json};
 use crate::train::split::{EpisodeRef, Split};
 
 /// The file the evaluation writes (in the run by default, in `<output_dir>/eval` for `canopy run`).
@@ -195,15 +195,13 @@ pub fn run(args: &EvalArgs) -> Result<EvalResult, CliError> {
     Ok(result)
 }
 
-/// `eval.json`, pretty, atomically (the parent directory is created).
+/// `eval.json`, pretty, atomically (`train::run_info::write_json`; the parent directory is
+/// created).
 pub fn write_result(path: &Path, result: &EvalResult) -> Result<(), CliError> {
-    let text = serde_json::to_string_pretty(result)
-        .map_err(|e| CliError::Usage(format!("{}: {e}", path.display())))?;
     if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
         create_dir_all(dir)?;
     }
-    write_atomic(path, text.as_bytes())?;
-    Ok(())
+    Ok(write_json(path, result)?)
 }
 
 fn cell(v: Option<f64>, decimals: usize) -> String {
