@@ -7,7 +7,7 @@
 # to <output_dir>/compare.md) with the wall time.
 #
 #   pipelines/compare.sh [PIPELINE]          # default pipelines/compare.toml
-#   SEEN=60 NOVEL=20 STEPS=1500 pipelines/compare.sh   # the defaults; STEPS overrides [train] steps
+#   SEEN=60 NOVEL=20 STEPS=1000 pipelines/compare.sh   # the defaults; STEPS overrides [train] steps
 #
 # Binaries come from $CARGO_TARGET_DIR/release (built here with `cargo build --release --bins`).
 set -euo pipefail
