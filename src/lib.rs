@@ -22,6 +22,7 @@ pub mod inspect;
 pub mod model;
 pub mod msg;
 pub mod policy;
+pub mod stale;
 pub mod sync;
 pub mod synth;
 pub mod tf;

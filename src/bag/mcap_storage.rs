@@ -46,13 +46,19 @@ pub struct McapFile {
     pub has_summary: bool,
     /// What stopped the scan of a summary-less file early (truncation, corruption).
     pub scan_error: Option<String>,
+    /// Why a summary section that is there could not be used (the file was scanned instead).
+    pub summary_error: Option<String>,
     pub profile: Option<String>,
     pub library: Option<String>,
 }
 
+/// Every CRC the file has is checked: chunks', and the data and summary sections' (a flipped
+/// bit in a summary the stream reads past fails the file rather than passing unnoticed).
 fn reader_options() -> LinearReaderOptions {
     LinearReaderOptions::default()
         .with_validate_chunk_crcs(true)
+        .with_validate_data_section_crc(true)
+        .with_validate_summary_section_crc(true)
         .with_record_length_limit(RECORD_LENGTH_LIMIT)
 }
 
@@ -117,12 +123,20 @@ impl McapFile {
             time_range: None,
             has_summary: false,
             scan_error: None,
+            summary_error: None,
             profile: None,
             library: None,
         };
         check_magic(read_path, label)?;
-        // A truncated or damaged end is no reason to give up: the scan below reads what is there.
-        let summary = read_summary(read_path).ok().flatten();
+        // A truncated or damaged end is no reason to give up: the scan below reads what is there
+        // (and the bag's warnings say why).
+        let summary = match read_summary(read_path) {
+            Ok(s) => s,
+            Err(e) => {
+                file.summary_error = Some(crate::error_text::chain(&e));
+                None
+            }
+        };
         match summary {
             Some(summary) if summary.stats.is_some() && !summary.channels.is_empty() => {
                 file.has_summary = true;

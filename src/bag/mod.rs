@@ -30,6 +30,7 @@ pub use error::{BagError, MessageAt, message_of_topic};
 pub use info::{BagInfo, info};
 pub use open::open;
 pub use stream::Messages;
+pub use temp::remove_stale as remove_stale_temp_dirs;
 pub use write_mcap::{McapCompression, McapWriter, McapWriterOptions};
 pub use write_sqlite::{Rosbag2Sqlite3Writer, Sqlite3WriterOptions};
 

@@ -183,7 +183,8 @@ fn open_dir(
     };
     if meta.version > metadata::NEWEST_KNOWN_VERSION {
         warnings.push(format!(
-            "metadata version {} is newer than {}: read as {}",
+            "{}: metadata version {} is newer than {}: read as {}",
+            metadata_path.display(),
             meta.version,
             metadata::NEWEST_KNOWN_VERSION,
             metadata::NEWEST_KNOWN_VERSION
@@ -202,7 +203,8 @@ fn open_dir(
         paths = storage_files_in(dir)?;
         if !paths.is_empty() {
             warnings.push(format!(
-                "metadata.yaml lists no files: reading the {} storage file(s) found",
+                "{}: lists no files: reading the {} storage file(s) found",
+                metadata_path.display(),
                 paths.len()
             ));
         }
@@ -223,8 +225,9 @@ fn open_dir(
     }
     if let Some(first) = by_base_name.first() {
         warnings.push(format!(
-            "{} file path(s) in metadata.yaml do not exist as listed; found by base name beside \
-             metadata.yaml (e.g. {first})",
+            "{}: {} file path(s) do not exist as listed; found by base name beside it (e.g. \
+             {first})",
+            metadata_path.display(),
             by_base_name.len()
         ));
     }
@@ -459,6 +462,13 @@ fn assemble(
                         m.path.display(),
                         m.message_count()
                     ));
+                } else if let Some(e) = &m.summary_error {
+                    // The scan read the whole file: only the index was lost.
+                    warnings.push(format!(
+                        "{}: summary section unreadable ({e}); channels and counts taken from a \
+                         scan of the whole file",
+                        m.path.display()
+                    ));
                 }
                 BagFile {
                     path: m.path.clone(),
@@ -478,10 +488,16 @@ fn assemble(
             zstd,
         });
     }
+    // Warnings about metadata.yaml name it (a bag folder's path when it is not known).
+    let yaml_shown = metadata_path
+        .as_deref()
+        .unwrap_or(path)
+        .display()
+        .to_string();
     if meta.is_some() {
         for t in table.topics.iter().skip(in_metadata) {
             warnings.push(format!(
-                "topic '{}' is in the storage but not in metadata.yaml",
+                "{yaml_shown}: topic '{}' is in the storage but not in it",
                 t.name
             ));
         }
@@ -490,14 +506,17 @@ fn assemble(
     let kinds: Vec<StorageKind> = files.iter().map(|f| f.storage).collect();
     let actual = kinds.first().map(|k| k.id()).unwrap_or("");
     if kinds.iter().any(|k| k.id() != actual) {
-        warnings.push("the bag mixes sqlite3 and mcap storage files".into());
+        warnings.push(format!(
+            "{}: the bag mixes sqlite3 and mcap storage files",
+            path.display()
+        ));
     }
     let storage_id = match &meta {
         Some(m) if !m.storage_identifier.trim().is_empty() => {
             let declared = m.storage_identifier.trim().to_string();
             if !actual.is_empty() && declared != actual {
                 warnings.push(format!(
-                    "metadata.yaml says storage '{declared}' but the files are {actual}"
+                    "{yaml_shown}: says storage '{declared}' but the files are {actual}"
                 ));
             }
             declared

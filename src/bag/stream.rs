@@ -29,6 +29,8 @@ pub struct Messages<'a> {
     index: u64,
     /// Per topic of the bag: messages of it seen so far.
     per_topic: Vec<u64>,
+    /// Messages read from the current file, filtered-out ones included.
+    in_file: u64,
 }
 
 /// What one read of the current file gave.
@@ -49,6 +51,7 @@ impl<'a> Messages<'a> {
             current: None,
             index: 0,
             per_topic: vec![0; bag.topics.len()],
+            in_file: 0,
         }
     }
 
@@ -154,6 +157,15 @@ impl<'a> Messages<'a> {
         }
     }
 
+    /// Whether file `fi` is an MCAP file whose open-time scan stopped early and every message
+    /// that scan counted has been read.
+    fn mcap_scan_ended(&self, fi: usize) -> bool {
+        match self.bag.opened.get(fi).map(|f| &f.storage) {
+            Some(Storage::Mcap(m)) => m.scan_error.is_some() && self.in_file >= m.message_count(),
+            _ => false,
+        }
+    }
+
     fn step_mcap(
         &mut self,
         fi: usize,
@@ -162,6 +174,10 @@ impl<'a> Messages<'a> {
     ) -> Step {
         let item = match item {
             None => return Step::FileEnded(None),
+            // A file whose scan at open stopped early (truncated: a recorder killed mid-write)
+            // ends where the scan did; `bag::open` already warned, naming the file and how many
+            // messages are readable (issue 12 item 1).
+            Some(Err(_)) if self.mcap_scan_ended(fi) => return Step::FileEnded(None),
             Some(Err(source)) => {
                 return Step::FileEnded(Some(BagError::Mcap {
                     path,
@@ -171,6 +187,7 @@ impl<'a> Messages<'a> {
             }
             Some(Ok(item)) => item,
         };
+        self.in_file += 1;
         let Some(file) = self.bag.opened.get(fi) else {
             return Step::FileEnded(None);
         };
@@ -238,6 +255,7 @@ impl Iterator for Messages<'_> {
                 let fi = self.next_file;
                 let file = self.bag.opened.get(fi)?;
                 self.next_file += 1;
+                self.in_file = 0;
                 match self.open_file(file) {
                     Ok(c) => self.current = Some((fi, c)),
                     Err(e) => return Some(Err(e)),

@@ -40,6 +40,15 @@ pub enum CanonError {
         #[source]
         source: KnnError,
     },
+    /// Episodes that could not be canonicalized: the others' parts are written (a re-run
+    /// computes only the failed ones), no dataset is finalized without them.
+    #[error("{failed} of {episodes} episodes failed (the others' parts are cached); the first")]
+    Episodes {
+        failed: usize,
+        episodes: usize,
+        #[source]
+        first: Box<CanonError>,
+    },
     /// The estimator returned a different number of frames than clouds it was given.
     #[error("{episode}: estimator `{estimator}` returned {got} frames for {expected} clouds")]
     FrameCount {

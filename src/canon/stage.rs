@@ -9,7 +9,8 @@
 //! config hash. So a changed threshold, checkpoint, ingest config or q recomputes, while an edit
 //! of `[train]` or of a setting the estimator does not read (`vn_seed` under `pca`) does not.
 //! That text is the provenance `canopy.config` of every file and `meta/canopy.json`;
-//! `meta/canon.json` adds the pipeline text as given, the inputs and the flag counts. Parts
+//! `meta/canon.json` adds the pipeline text as given, the inputs and the flag counts (staged
+//! with the rest of `meta/`, [`FinalizeOptions::extra_meta`]). Parts
 //! already on disk are skipped; then `finalize` numbers the episodes by source path and writes
 //! the dataset.
 
@@ -28,7 +29,6 @@ use super::estimator::{Description, FrameEstimator, flags};
 use super::select::estimator_for;
 use crate::action::{ActionKind, STATE_DIM};
 use crate::config::{CanonConfig, Group};
-use crate::dataset::atomic::write_atomic;
 use crate::dataset::frames::{column, flat_values, nested};
 use crate::dataset::layout::CANON_META_PATH;
 use crate::dataset::schema::{COL_ACTION, COL_POINTS, COL_STATE};
@@ -296,35 +296,39 @@ pub fn canonicalize_datasets(
     let cache = Cache::open(out, opts.cache_dir.as_deref())?;
     let parts = canon_parts(estimator, &datasets, &cache, &prov, &ep_opts, progress)?;
 
-    progress(CanonEvent::Finalizing);
-    let fin = finalize(
-        out,
-        &cache,
-        &finalize_options(first, &prov, parts.keys.clone())?,
-    )?;
+    // `meta/canon.json` is staged with the dataset (issue 12 item 2: written after the swap, a
+    // kill between left an `info.json` without it). Its frame count is that of the parts, one
+    // per input episode with that episode's rows.
+    let frames: u64 = datasets
+        .iter()
+        .flat_map(|d| d.ds.episodes())
+        .map(|e| e.length)
+        .sum();
+    let meta = CanonMeta {
+        stage: STAGE.to_string(),
+        estimator: estimator.name().to_string(),
+        group: cfg.group,
+        knn: cfg.knn,
+        weights_sha256: description.weights_sha256().map(str::to_string),
+        config_hash: config_hash.clone(),
+        inputs: datasets
+            .iter()
+            .map(|d| CanonInputMeta {
+                path: d.path.to_string_lossy().into_owned(),
+                config_hash: d.config_hash.clone(),
+            })
+            .collect(),
+        episodes: total_episodes,
+        frames,
+        degenerate_frames: parts.degenerate,
+        pipeline: config_text.to_string(),
+    };
+    let mut fo = finalize_options(first, &prov, parts.keys.clone())?;
+    fo.extra_meta
+        .push((PathBuf::from(CANON_META_PATH), canon_meta_json(out, &meta)?));
 
-    write_canon_meta(
-        out,
-        &CanonMeta {
-            stage: STAGE.to_string(),
-            estimator: estimator.name().to_string(),
-            group: cfg.group,
-            knn: cfg.knn,
-            weights_sha256: description.weights_sha256().map(str::to_string),
-            config_hash: config_hash.clone(),
-            inputs: datasets
-                .iter()
-                .map(|d| CanonInputMeta {
-                    path: d.path.to_string_lossy().into_owned(),
-                    config_hash: d.config_hash.clone(),
-                })
-                .collect(),
-            episodes: total_episodes,
-            frames: fin.frames,
-            degenerate_frames: parts.degenerate,
-            pipeline: config_text.to_string(),
-        },
-    )?;
+    progress(CanonEvent::Finalizing);
+    let fin = finalize(out, &cache, &fo)?;
     let pruned = if opts.prune {
         Some(cache.prune(&parts.keys)?)
     } else {
@@ -409,6 +413,8 @@ fn canon_parts(
         skipped: 0,
         degenerate: 0,
     };
+    let mut failed: Vec<CanonError> = Vec::new();
+    let episodes: usize = datasets.iter().map(|d| d.ds.episodes().len()).sum();
     for d in datasets {
         for (i, ep) in d.ds.episodes().iter().enumerate() {
             let key = PartKey::of(&ep.source, prov)?;
@@ -423,11 +429,24 @@ fn canon_parts(
             let (deg, was_skipped) = match reused {
                 Some(deg) => (deg, true),
                 None => {
-                    let batch = d.ds.read_episode(i)?;
-                    let task = ep.tasks.first().map(String::as_str).unwrap_or_default();
-                    let (canon, deg) = canon_batch(estimator, d, &ep.source, &batch, opts)?;
-                    write_part(cache, prov, task, &ep.source, &canon)?;
-                    (deg, false)
+                    let computed =
+                        d.ds.read_episode(i)
+                            .map_err(CanonError::from)
+                            .and_then(|b| {
+                                let task = ep.tasks.first().map(String::as_str).unwrap_or_default();
+                                let (canon, deg) = canon_batch(estimator, d, &ep.source, &b, opts)?;
+                                write_part(cache, prov, task, &ep.source, &canon)?;
+                                Ok(deg)
+                            });
+                    match computed {
+                        Ok(deg) => (deg, false),
+                        // The other episodes still get their parts (a re-run after the input
+                        // is mended computes only this one); no dataset without it.
+                        Err(e) => {
+                            failed.push(e);
+                            continue;
+                        }
+                    }
                 }
             };
             if was_skipped {
@@ -445,7 +464,17 @@ fn canon_parts(
             parts.keys.push(key);
         }
     }
-    Ok(parts)
+    let count = failed.len();
+    match failed.into_iter().next() {
+        None => Ok(parts),
+        // One episode of one: its own error says it all.
+        Some(first) if episodes == 1 => Err(first),
+        Some(first) => Err(CanonError::Episodes {
+            failed: count,
+            episodes,
+            first: Box::new(first),
+        }),
+    }
 }
 
 /// Finalize's options: the first input's dataset settings and feature names, the canon
@@ -467,12 +496,11 @@ fn finalize_options(
     Ok(fo)
 }
 
-/// Writes `meta/canon.json`.
-fn write_canon_meta(out: &Path, meta: &CanonMeta) -> Result<(), CanonError> {
+/// The text of `meta/canon.json` of the dataset `out`.
+fn canon_meta_json(out: &Path, meta: &CanonMeta) -> Result<Vec<u8>, CanonError> {
     let meta_path = out.join(CANON_META_PATH);
     let text = serde_json::to_string_pretty(meta).map_err(|e| DatasetError::json(&meta_path, e))?;
-    write_atomic(&meta_path, text.as_bytes())?;
-    Ok(())
+    Ok(text.into_bytes())
 }
 
 /// Reads `meta/canon.json` of a canonical dataset.

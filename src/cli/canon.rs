@@ -46,6 +46,8 @@ pub fn vn_estimator(pipeline: &Pipeline) -> Result<Option<Box<dyn FrameEstimator
 
 /// Runs the canon stage with a bar over frames (none with `quiet`) and returns its summary.
 pub fn run(args: &CanonArgs) -> Result<CanonSummary, CliError> {
+    // A misspelled crash point must not let the run go on unfaulted.
+    crate::dataset::fault::check_env().map_err(CliError::Usage)?;
     let bar = super::progress_bar(
         args.quiet,
         "canon [{bar:30}] {pos}/{len} frames {elapsed} (eta {eta})",

@@ -102,6 +102,8 @@ pub fn parse_shard(s: &str) -> Result<(usize, usize), CliError> {
 /// Runs ingest with progress bars (none with `quiet`) and returns its summary; some inputs may
 /// have failed (`summary.failed()`), the others are converted.
 pub fn run(args: &IngestArgs) -> Result<IngestSummary, CliError> {
+    // A misspelled crash point must not let the run go on unfaulted.
+    crate::dataset::fault::check_env().map_err(CliError::Usage)?;
     let bags = discover_inputs(&args.inputs)?;
     if bags.is_empty() {
         return Err(CliError::Usage(format!(

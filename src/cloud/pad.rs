@@ -8,7 +8,8 @@ use super::fps::fps;
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
 #[serde(rename_all = "lowercase")]
 pub enum PadPolicy {
-    /// Reject the frame with [`CloudError::TooFewPoints`] (ingest drops it and counts it).
+    /// Reject the frame with [`CloudError::TooFewPoints`] (ingest drops it and counts it), an
+    /// empty one too.
     #[default]
     Drop,
     /// Sample all `valid` points (FPS order from `start`), then repeat that selection
@@ -45,6 +46,12 @@ pub fn sample_indices(
     policy: PadPolicy,
 ) -> Result<Sample, CloudError> {
     let valid = points.len();
+    // Under `drop`, a frame with no valid point at all (NaN, inf or zero depth everywhere, or
+    // a crop box that keeps nothing) is one more frame with too few points: dropped and
+    // counted, not an error that fails the bag (issue 12 item 1).
+    if n > valid && policy == PadPolicy::Drop && n > 0 {
+        return Err(CloudError::TooFewPoints { valid, needed: n });
+    }
     if n > valid && policy == PadPolicy::Pad && n > 0 && valid > 0 {
         let all = fps(points, valid, start)?;
         return Ok(Sample {

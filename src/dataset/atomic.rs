@@ -1,8 +1,11 @@
 //! Files that appear complete or not at all: write to a temporary name in the same directory
 //! (same filesystem, so the rename is atomic), fsync, rename, fsync the directory.
 //!
-//! Temporary names are `.<final name>.<pid>-<n>.tmp`: hidden, and ending in `.tmp` so that no
-//! reader's `*.parquet` / `*.json` pattern ever sees a half-written file.
+//! Temporary names are `.<final name>.<host>-<pid>-<n>.tmp`: hidden, and ending in `.tmp` so
+//! that no reader's `*.parquet` / `*.json` pattern ever sees a half-written file. A killed
+//! writer leaves its file behind; the host and pid in the name let a later run on that host
+//! remove it once that process is gone ([`remove_stale_temp_files`]), while the files of a
+//! live writer (another shard sharing the cache) are left alone.
 
 use std::fs::{self, File};
 use std::io::Write;
@@ -10,6 +13,7 @@ use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicU64, Ordering};
 
 use super::error::{DatasetError, Result};
+use super::fault;
 
 static COUNTER: AtomicU64 = AtomicU64::new(0);
 
@@ -35,7 +39,10 @@ impl AtomicFile {
             .ok_or_else(|| DatasetError::io(target, std::io::Error::other("no file name")))?
             .to_string_lossy();
         let n = COUNTER.fetch_add(1, Ordering::Relaxed);
-        let temp = parent.join(format!(".{name}.{}-{n}{TEMP_SUFFIX}", std::process::id()));
+        let temp = parent.join(format!(
+            ".{name}.{}-{n}{TEMP_SUFFIX}",
+            crate::stale::owner_tag()
+        ));
         let file = File::options()
             .write(true)
             .create_new(true)
@@ -76,7 +83,9 @@ impl AtomicFile {
         file.sync_all()
             .map_err(|e| DatasetError::io(&self.temp, e))?;
         drop(file);
+        fault::point(fault::FILE_SYNCED);
         fs::rename(&self.temp, &self.target).map_err(|e| DatasetError::io(&self.target, e))?;
+        fault::point(fault::FILE_RENAMED);
         sync_dir(&parent_of(&self.target))?;
         Ok(self.target.clone())
     }
@@ -134,7 +143,40 @@ pub fn sync_dir(dir: &Path) -> Result<()> {
     }
     #[cfg(not(unix))]
     let _ = dir;
+    fault::point(fault::DIR_SYNCED);
     Ok(())
+}
+
+/// Removes the temporary files in `dir` (not recursively) whose writer ran on this host and
+/// is no longer alive: what a killed run left. Returns how many it removed.
+pub fn remove_stale_temp_files(dir: &Path) -> Result<u64> {
+    let rd = match fs::read_dir(dir) {
+        Ok(rd) => rd,
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(0),
+        Err(e) => return Err(DatasetError::io(dir, e)),
+    };
+    let mut removed = 0;
+    for entry in rd {
+        let entry = entry.map_err(|e| DatasetError::io(dir, e))?;
+        let name = entry.file_name().to_string_lossy().into_owned();
+        let Some(stem) = name
+            .strip_prefix('.')
+            .and_then(|n| n.strip_suffix(TEMP_SUFFIX))
+        else {
+            continue;
+        };
+        // `<final name>.<host>-<pid>-<n>`.
+        if crate::stale::stale_prefix(stem).is_some_and(|b| b.len() > 1 && b.ends_with('.')) {
+            let p = entry.path();
+            match fs::remove_file(&p) {
+                Ok(()) => removed += 1,
+                // Another run removed it first.
+                Err(e) if e.kind() == std::io::ErrorKind::NotFound => {}
+                Err(e) => return Err(DatasetError::io(&p, e)),
+            }
+        }
+    }
+    Ok(removed)
 }
 
 fn parent_of(path: &Path) -> PathBuf {

@@ -19,7 +19,9 @@ use std::collections::BTreeSet;
 use std::ffi::OsString;
 use std::path::{Path, PathBuf};
 
-use super::atomic::{TEMP_SUFFIX, create_dir_all, remove_dir_all_if_exists, sync_dir};
+use super::atomic::{
+    TEMP_SUFFIX, create_dir_all, remove_dir_all_if_exists, remove_stale_temp_files, sync_dir,
+};
 use super::error::{DatasetError, Result};
 use super::layout::{
     CACHE_SUFFIX, LEGACY_PARTS_DIR, LEGACY_TEMP_DIRS, PARTS_DIR, STAGING_DIR, TRASH_DIR,
@@ -81,6 +83,8 @@ impl Cache {
     /// the dataset's folders; a cache inside it would be read as rows), or on another
     /// filesystem (finalize renames into `out`). Moves the parts of an earlier layout
     /// (`OUT/.parts`) into the cache by rename and removes that layout's scratch directories.
+    /// Removes the temporary part files of killed runs on this host
+    /// ([`super::atomic::remove_stale_temp_files`]; a live shard's are kept).
     pub fn open(out: &Path, dir: Option<&Path>) -> Result<Cache> {
         let root = match dir {
             Some(d) => d.to_path_buf(),
@@ -101,6 +105,7 @@ impl Cache {
         let cache = Cache { root };
         cache.adopt_legacy_parts(out)?;
         create_dir_all(&cache.parts_dir())?;
+        remove_stale_temp_files(&cache.parts_dir())?;
         Ok(cache)
     }
 

@@ -12,7 +12,10 @@
 //! The new dataset is built in the cache's `finalize.tmp/` and swapped in: the old `meta/` is
 //! moved away first and the new `meta/` moved in last, so at every instant `OUT` holds either a
 //! complete dataset or no `meta/info.json` at all (never a mix); re-running finalize after a
-//! crash rebuilds it from the parts. One finalize at a time per output directory.
+//! crash rebuilds it from the parts. One finalize at a time per output directory. A stage's
+//! own `meta/` files ([`FinalizeOptions::extra_meta`], canon's `meta/canon.json`) are staged
+//! with the rest, so they never lag behind `info.json`. Every step of the swap is a crash point
+//! ([`super::fault`]).
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
@@ -26,6 +29,7 @@ use super::atomic::{
 };
 use super::cache::Cache;
 use super::error::{DatasetError, Result};
+use super::fault;
 use super::layout::{
     CANOPY_META_PATH, CODEBASE_VERSION, DATA_DIR, DATA_PATH_TEMPLATE, DEFAULT_CHUNKS_SIZE,
     DEFAULT_DATA_FILES_SIZE_IN_MB, DEFAULT_VIDEO_FILES_SIZE_IN_MB, FileId, INFO_PATH, META_DIR,
@@ -67,6 +71,10 @@ pub struct FinalizeOptions {
     /// Per-column `names` for `info.json` (others are null).
     pub names: BTreeMap<String, Vec<String>>,
     pub parts: PartSelection,
+    /// A stage's own files in `meta/` (path relative to the dataset root, e.g.
+    /// `meta/canon.json`, and content): written into the staging `meta/` before `info.json`, so
+    /// they appear with the dataset or not at all.
+    pub extra_meta: Vec<(PathBuf, Vec<u8>)>,
 }
 
 impl FinalizeOptions {
@@ -82,6 +90,7 @@ impl FinalizeOptions {
             file_size_limit_bytes: None,
             names: BTreeMap::new(),
             parts: PartSelection::AllOfConfig,
+            extra_meta: Vec::new(),
         }
     }
 
@@ -96,6 +105,23 @@ impl FinalizeOptions {
                 return Err(DatasetError::Option {
                     key,
                     reason: "must be at least 1".into(),
+                });
+            }
+        }
+        let own = [INFO_PATH, STATS_PATH, TASKS_PATH, CANOPY_META_PATH];
+        for (rel, _) in &self.extra_meta {
+            let ok = rel.is_relative()
+                && rel.starts_with(META_DIR)
+                && rel.components().count() == 2
+                && !own.iter().any(|p| rel == Path::new(p));
+            if !ok {
+                return Err(DatasetError::Option {
+                    key: "extra_meta",
+                    reason: format!(
+                        "{}: a stage's own file must be directly in `{META_DIR}/` and not one \
+                         finalize writes",
+                        rel.display()
+                    ),
                 });
             }
         }
@@ -263,6 +289,9 @@ pub fn finalize(out: &Path, cache: &Cache, opts: &FinalizeOptions) -> Result<Fin
     let episodes_files = write_episodes_files(&staging, &episodes, &ep_stats, limit, opts)?;
     write_json(&staging.join(STATS_PATH), &total)?;
     write_json(&staging.join(CANOPY_META_PATH), &canopy)?;
+    for (rel, bytes) in &opts.extra_meta {
+        write_atomic(&staging.join(rel), bytes)?;
+    }
     // info.json last: inside staging too, a complete meta/ is one with info.json.
     write_atomic(&staging.join(INFO_PATH), info.to_json_text()?.as_bytes())?;
 
@@ -448,15 +477,20 @@ fn swap_in(out: &Path, staging: &Path, trash: &Path) -> Result<()> {
     remove_dir_all_if_exists(trash)?;
     create_dir_all(trash)?;
     rename_if_exists(&out.join(META_DIR), &trash.join(META_DIR))?;
+    fault::point(fault::SWAP_META_OUT);
     rename_if_exists(&out.join(DATA_DIR), &trash.join(DATA_DIR))?;
+    fault::point(fault::SWAP_DATA_OUT);
     sync_dir(out)?;
     let data = staging.join(DATA_DIR);
     create_dir_all(&data)?;
     std::fs::rename(&data, out.join(DATA_DIR)).map_err(|e| DatasetError::io(&data, e))?;
+    fault::point(fault::SWAP_DATA_IN);
     let meta = staging.join(META_DIR);
     std::fs::rename(&meta, out.join(META_DIR)).map_err(|e| DatasetError::io(&meta, e))?;
+    fault::point(fault::SWAP_META_IN);
     sync_dir(out)?;
     remove_dir_all_if_exists(trash)?;
+    fault::point(fault::SWAP_TRASH_REMOVED);
     remove_dir_all_if_exists(staging)?;
     Ok(())
 }

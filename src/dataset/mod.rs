@@ -11,6 +11,7 @@
 pub mod atomic;
 pub mod cache;
 pub mod error;
+pub mod fault;
 pub mod finalize;
 pub mod frames;
 pub mod layout;

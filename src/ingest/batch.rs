@@ -277,8 +277,10 @@ pub fn run_ingest(
             message: "prune needs every input: run it without a shard".into(),
         });
     }
-    // Creates `out` too.
+    // Creates `out` too, and removes killed runs' temporary part files.
     let cache = Cache::open(out, options.cache_dir.as_deref())?;
+    // And the bag copies killed runs left in the temp folder (issue 12 item 2).
+    crate::bag::remove_stale_temp_dirs();
     let bags: Vec<&PathBuf> = bags
         .iter()
         .enumerate()

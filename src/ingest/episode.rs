@@ -155,6 +155,12 @@ impl IngestPlan {
                 message: e.to_string(),
             })?;
         let ticks = assign_ticks(&scan.depth, self.rate);
+        let mut warnings = bag.warnings().to_vec();
+        warnings.extend(super::stamps::stamp_warnings(
+            path,
+            &roles.depth.name,
+            &scan.depth,
+        ));
         let streams = Streams::new(scan, &roles);
 
         let mut drops = DropCounts::default();
@@ -189,7 +195,7 @@ impl IngestPlan {
             empty_ticks: ticks.empty_ticks,
             superseded_frames: ticks.superseded_frames,
             drops,
-            warnings: bag.warnings().to_vec(),
+            warnings,
             recovered: bag.layout() == Layout::Rosbag2WithoutMetadata,
         })
     }

@@ -12,6 +12,7 @@ mod frames;
 mod plan;
 mod roles;
 mod scan;
+mod stamps;
 
 pub use batch::{
     BagOutcome, BagStatus, IngestOptions, IngestProgress, IngestSummary, NoProgress,

@@ -414,3 +414,704 @@ fn feature_names_that_are_not_a_flat_list_are_an_error() {
     assert!(text.contains("motors"), "{text}");
     std::fs::remove_dir_all(&dir).unwrap();
 }
+
+// ---------------------------------------------------------------------------------------------
+// The fault suite (issue 12 item 1): every case is made from the sample bags by code, and all
+// of them are converted in one batch beside an intact bag. The table (also in the README,
+// "Errors, drops and warnings"):
+//
+// | case                         | made by                                              | expected  |
+// |------------------------------|------------------------------------------------------|-----------|
+// | mcap_cut_in_chunk            | MCAP cut in the middle of its 2nd chunk               | warning   |
+// | mcap_cut_in_summary          | MCAP cut in the middle of its summary section         | warning   |
+// | mcap_cut_mid_record          | MCAP cut inside a message-index record after a chunk  | warning   |
+// | mcap_cut_random_{0,1,2}      | MCAP cut at seeded random offsets                     | no panic  |
+// | mcap_flip_chunk_data         | one byte flipped in a chunk's compressed records      | error     |
+// | mcap_flip_chunk_crc          | one byte flipped in a chunk's CRC                     | error     |
+// | mcap_flip_summary            | one byte flipped in the summary (CRC'd by the footer) | warning   |
+// | db3_cut                      | the .db3 cut at 60 %                                  | error     |
+// | db3_bad_page                 | one page of the .db3 overwritten with garbage         | error     |
+// | yaml_missing                 | metadata.yaml removed                                 | warning   |
+// | yaml_garbled                 | metadata.yaml cut in the middle of a mapping          | warning   |
+// | yaml_lists_absent_file       | metadata.yaml lists a .db3 that is not there          | error     |
+// | yaml_unknown_storage         | storage_identifier "rosbag_v2"                        | warning   |
+// | yaml_unknown_serialization   | the depth topic's serialization_format "ros1"         | error     |
+// | no_camera_info               | the camera_info topic dropped                         | error     |
+// | no_depth                     | the depth topic dropped                               | error     |
+// | unknown_encoding             | tick 5's depth message with encoding "yuv422_odd"     | error     |
+// | short_image                  | tick 5's depth message shorter than height x step     | error     |
+// | depth_nan / depth_inf        | every depth image 32FC1, all NaN / all +inf           | drop      |
+// | depth_zero                   | every depth image 16UC1, all 0                        | drop      |
+// | unsorted_stamps              | depth messages 10 and 11 with their stamps swapped    | warning   |
+// | duplicate_stamps             | depth message 11 with message 10's stamp              | warning   |
+// | zero_quaternion              | ee_pose message 7 with orientation (0, 0, 0, 0)       | error     |
+// | far_quaternion               | ee_pose message 7 with its orientation doubled        | error     |
+//
+// (crop box that keeps nothing, and canonical inputs with a missing or damaged part: the
+// tests after this one.) error: the bag fails alone, its line names the file and, where the
+// fault is in a message, the topic and message index; warning: it converts, a warning names
+// the file; drop: the ticks are dropped and counted by reason (a bag left with no frame fails,
+// naming the file and the counts); no panic: any of these, but never a panic, never another
+// bag's loss.
+// ---------------------------------------------------------------------------------------------
+
+/// What a fault case must come to.
+#[derive(Debug, Clone, Copy)]
+enum Expect {
+    /// Fails alone; the failure line names the file and contains each text.
+    Error(&'static [&'static str]),
+    /// Converts; a warning names the file and contains the text.
+    Warning(&'static str),
+    /// Ticks dropped for this reason, counted in the summary (the bag converts or fails with no
+    /// frame, naming the file and the count).
+    Dropped(&'static str),
+    /// Anything but a panic.
+    NoPanic,
+}
+
+struct Case {
+    name: &'static str,
+    input: PathBuf,
+    expect: Expect,
+}
+
+/// (offset, opcode, length with the 9-byte opcode and length prefix) of every record of an MCAP
+/// file between its magics.
+fn mcap_records(b: &[u8]) -> Vec<(usize, u8, usize)> {
+    let mut out = Vec::new();
+    let mut pos = 8;
+    while pos + 9 <= b.len() - 8 {
+        let len = u64::from_le_bytes(b[pos + 1..pos + 9].try_into().unwrap()) as usize;
+        out.push((pos, b[pos], 9 + len));
+        pos += 9 + len;
+    }
+    out
+}
+
+const MCAP_CHUNK: u8 = 0x06;
+const MCAP_MESSAGE_INDEX: u8 = 0x07;
+const MCAP_FOOTER: u8 = 0x02;
+
+fn write_bytes(dst: &Path, bytes: &[u8]) -> PathBuf {
+    std::fs::write(dst, bytes).unwrap();
+    dst.to_path_buf()
+}
+
+/// Copies a rosbag2 folder of the samples.
+fn copy_bag_dir(name: &str, dst: &Path) -> PathBuf {
+    std::fs::create_dir_all(dst).unwrap();
+    for e in std::fs::read_dir(repo(&format!("data_samples/bags/{name}"))).unwrap() {
+        let p = e.unwrap().path();
+        std::fs::copy(&p, dst.join(p.file_name().unwrap())).unwrap();
+    }
+    dst.to_path_buf()
+}
+
+fn edit_yaml(dir: &Path, f: impl FnOnce(&str) -> String) {
+    let p = dir.join("metadata.yaml");
+    let text = std::fs::read_to_string(&p).unwrap();
+    let new = f(&text);
+    assert_ne!(new, text);
+    std::fs::write(&p, new).unwrap();
+}
+
+/// A copy of the MCAP sample with every message of `topic` through `edit(index, bytes)`.
+fn edit_topic(
+    dir: &Path,
+    name: &str,
+    topic: &'static str,
+    mut edit: impl FnMut(u64, &[u8]) -> Edit,
+) -> PathBuf {
+    let dst = dir.join(format!("{name}.mcap"));
+    rewrite(
+        &repo("data_samples/bags/episode_001.mcap"),
+        &dst,
+        |t, k, data| {
+            if t == topic {
+                edit(k, data)
+            } else {
+                Edit::Keep
+            }
+        },
+        &[],
+    );
+    dst
+}
+
+/// A depth image with its pixels replaced: `encoding`, every pixel `pixel` (little-endian).
+fn flat_depth(data: &[u8], encoding: &str, pixel: &[u8]) -> Vec<u8> {
+    let mut im = Image::decode(data).unwrap();
+    let bytes: Vec<u8> = pixel
+        .iter()
+        .copied()
+        .cycle()
+        .take(im.width as usize * im.height as usize * pixel.len())
+        .collect();
+    im.encoding = encoding.to_string();
+    im.is_bigendian = 0;
+    im.step = im.width * pixel.len() as u32;
+    Image { data: &bytes, ..im }.encode(false)
+}
+
+fn fault_cases(dir: &Path) -> Vec<Case> {
+    use canopy::msg::PoseStamped;
+    let mcap = std::fs::read(repo("data_samples/bags/episode_001.mcap")).unwrap();
+    let recs = mcap_records(&mcap);
+    let chunks: Vec<&(usize, u8, usize)> = recs.iter().filter(|r| r.1 == MCAP_CHUNK).collect();
+    assert!(chunks.len() >= 3, "the sample is chunked: {recs:?}");
+    let footer = recs.iter().find(|r| r.1 == MCAP_FOOTER).unwrap().0;
+    let summary_start =
+        u64::from_le_bytes(mcap[footer + 9..footer + 17].try_into().unwrap()) as usize;
+    assert!(summary_start > chunks[chunks.len() - 1].0 && summary_start < footer);
+    let second = chunks[1];
+    // A chunk's body: start, end, uncompressed size, uncompressed CRC (u32), compression
+    // (string), records size (u64), records.
+    let crc_at = second.0 + 9 + 24;
+    let index_after_second = recs
+        .iter()
+        .find(|r| r.1 == MCAP_MESSAGE_INDEX && r.0 > second.0)
+        .unwrap();
+    let flip = |at: usize| {
+        let mut b = mcap.clone();
+        b[at] ^= 0x5a;
+        b
+    };
+    let mut rng = {
+        use rand::SeedableRng;
+        rand_chacha::ChaCha8Rng::seed_from_u64(12)
+    };
+    let mut cases = vec![
+        Case {
+            name: "mcap_cut_in_chunk",
+            input: write_bytes(
+                &dir.join("mcap_cut_in_chunk.mcap"),
+                &mcap[..second.0 + second.2 / 2],
+            ),
+            expect: Expect::Warning("reading stopped early"),
+        },
+        Case {
+            name: "mcap_cut_in_summary",
+            input: write_bytes(
+                &dir.join("mcap_cut_in_summary.mcap"),
+                &mcap[..summary_start + (footer - summary_start) / 2],
+            ),
+            expect: Expect::Warning("reading stopped early"),
+        },
+        Case {
+            name: "mcap_cut_mid_record",
+            input: write_bytes(
+                &dir.join("mcap_cut_mid_record.mcap"),
+                &mcap[..index_after_second.0 + index_after_second.2 / 2],
+            ),
+            expect: Expect::Warning("reading stopped early"),
+        },
+        Case {
+            name: "mcap_flip_chunk_data",
+            input: write_bytes(
+                &dir.join("mcap_flip_chunk_data.mcap"),
+                &flip(second.0 + second.2 / 2),
+            ),
+            expect: Expect::Error(&[]),
+        },
+        Case {
+            name: "mcap_flip_chunk_crc",
+            input: write_bytes(&dir.join("mcap_flip_chunk_crc.mcap"), &flip(crc_at)),
+            expect: Expect::Error(&["crc"]),
+        },
+        Case {
+            name: "mcap_flip_summary",
+            input: write_bytes(
+                &dir.join("mcap_flip_summary.mcap"),
+                &flip(summary_start + (footer - summary_start) / 2),
+            ),
+            expect: Expect::Error(&["Summary section CRC failed"]),
+        },
+    ];
+    for name in [
+        "mcap_cut_random_0",
+        "mcap_cut_random_1",
+        "mcap_cut_random_2",
+    ] {
+        use rand::RngExt;
+        let at = rng.random_range(8..mcap.len());
+        cases.push(Case {
+            name,
+            input: write_bytes(&dir.join(format!("{name}.mcap")), &mcap[..at]),
+            expect: Expect::NoPanic,
+        });
+    }
+
+    // db3: cut, and a page overwritten.
+    let db3_case = |name: &'static str, f: &dyn Fn(&mut Vec<u8>)| {
+        let d = copy_bag_dir("episode_000", &dir.join(name));
+        let p = d.join("episode_000_0.db3");
+        let mut b = std::fs::read(&p).unwrap();
+        f(&mut b);
+        std::fs::write(&p, b).unwrap();
+        d
+    };
+    cases.push(Case {
+        name: "db3_cut",
+        input: db3_case("db3_cut", &|b| b.truncate(b.len() * 6 / 10)),
+        expect: Expect::Error(&["episode_000_0.db3"]),
+    });
+    cases.push(Case {
+        name: "db3_bad_page",
+        input: db3_case("db3_bad_page", &|b| {
+            let page = usize::from(u16::from_be_bytes([b[16], b[17]]));
+            let n = b.len() / page;
+            for (i, x) in b[page * (n / 2)..page * (n / 2 + 1)].iter_mut().enumerate() {
+                *x = (i as u8).wrapping_mul(151).wrapping_add(7);
+            }
+        }),
+        expect: Expect::Error(&["episode_000_0.db3"]),
+    });
+
+    // metadata.yaml.
+    let yaml_case = |name: &'static str, f: &dyn Fn(&Path)| {
+        let d = copy_bag_dir("episode_000", &dir.join(name));
+        f(&d);
+        d
+    };
+    cases.push(Case {
+        name: "yaml_missing",
+        input: yaml_case("yaml_missing", &|d| {
+            std::fs::remove_file(d.join("metadata.yaml")).unwrap()
+        }),
+        expect: Expect::Warning("metadata.yaml is missing"),
+    });
+    cases.push(Case {
+        name: "yaml_garbled",
+        input: yaml_case("yaml_garbled", &|d| {
+            edit_yaml(d, |t| {
+                format!("{}\n  relative_file_paths: [ep", &t[..t.len() / 2])
+            })
+        }),
+        expect: Expect::Warning("metadata.yaml is garbled"),
+    });
+    cases.push(Case {
+        name: "yaml_lists_absent_file",
+        input: yaml_case("yaml_lists_absent_file", &|d| {
+            edit_yaml(d, |t| {
+                t.replace(
+                    "    - \"episode_000_0.db3\"\n",
+                    "    - \"episode_000_0.db3\"\n    - \"episode_000_1.db3\"\n",
+                )
+            })
+        }),
+        expect: Expect::Error(&["episode_000_1.db3"]),
+    });
+    cases.push(Case {
+        name: "yaml_unknown_storage",
+        input: yaml_case("yaml_unknown_storage", &|d| {
+            edit_yaml(d, |t| {
+                t.replace(
+                    "storage_identifier: \"sqlite3\"",
+                    "storage_identifier: \"rosbag_v2\"",
+                )
+            })
+        }),
+        expect: Expect::Warning("rosbag_v2"),
+    });
+    cases.push(Case {
+        name: "yaml_unknown_serialization",
+        input: yaml_case("yaml_unknown_serialization", &|d| {
+            edit_yaml(d, |t| {
+                let at = t.find(&format!("name: \"{DEPTH}\"")).unwrap();
+                let (head, tail) = t.split_at(at);
+                format!(
+                    "{head}{}",
+                    tail.replacen("serialization_format: cdr", "serialization_format: ros1", 1)
+                )
+            })
+        }),
+        expect: Expect::Error(&[DEPTH, "ros1"]),
+    });
+
+    // Streams and message contents. A faulty image must be one a tick uses (pass 2 decodes only
+    // those): the frame of tick 5.
+    let stamps = depth_stamps(&repo("data_samples/bags/episode_001.mcap"));
+    let used = assign_ticks(&stamps, TickRate::new(10.0).unwrap()).frames[5].frame as u64;
+    let at_used: &'static str = Box::leak(format!("message {used} of topic").into_boxed_str());
+    let bad_image: &'static [&'static str] = Box::leak(Box::new([DEPTH, at_used, "yuv422_odd"]));
+    let short_image: &'static [&'static str] = Box::leak(Box::new([DEPTH, at_used]));
+    cases.push(Case {
+        name: "no_camera_info",
+        input: edit_topic(dir, "no_camera_info", topics::CAMERA_INFO, |_, _| {
+            Edit::Drop
+        }),
+        expect: Expect::Error(&[topics::CAMERA_INFO]),
+    });
+    cases.push(Case {
+        name: "no_depth",
+        input: edit_topic(dir, "no_depth", DEPTH, |_, _| Edit::Drop),
+        expect: Expect::Error(&[DEPTH]),
+    });
+    cases.push(Case {
+        name: "unknown_encoding",
+        input: edit_topic(dir, "unknown_encoding", DEPTH, |k, d| {
+            if k != used {
+                return Edit::Keep;
+            }
+            let mut im = Image::decode(d).unwrap();
+            im.encoding = "yuv422_odd".into();
+            Edit::Replace(im.encode(false))
+        }),
+        expect: Expect::Error(bad_image),
+    });
+    cases.push(Case {
+        name: "short_image",
+        input: edit_topic(dir, "short_image", DEPTH, |k, d| {
+            if k != used {
+                return Edit::Keep;
+            }
+            let im = Image::decode(d).unwrap();
+            let half = &im.data[..im.data.len() / 2];
+            Edit::Replace(
+                Image {
+                    data: half,
+                    ..im.clone()
+                }
+                .encode(false),
+            )
+        }),
+        expect: Expect::Error(short_image),
+    });
+    let nan = f32::NAN.to_le_bytes();
+    let inf = f32::INFINITY.to_le_bytes();
+    cases.push(Case {
+        name: "depth_nan",
+        input: edit_topic(dir, "depth_nan", DEPTH, |_, d| {
+            Edit::Replace(flat_depth(d, "32FC1", &nan))
+        }),
+        expect: Expect::Dropped("too few points"),
+    });
+    cases.push(Case {
+        name: "depth_inf",
+        input: edit_topic(dir, "depth_inf", DEPTH, |_, d| {
+            Edit::Replace(flat_depth(d, "32FC1", &inf))
+        }),
+        expect: Expect::Dropped("too few points"),
+    });
+    cases.push(Case {
+        name: "depth_zero",
+        input: edit_topic(dir, "depth_zero", DEPTH, |_, d| {
+            Edit::Replace(flat_depth(d, "16UC1", &[0, 0]))
+        }),
+        expect: Expect::Dropped("too few points"),
+    });
+    let restamp = |d: &[u8], t: i64| {
+        let mut im = Image::decode(d).unwrap();
+        im.header = header(t, &im.header.frame_id).unwrap();
+        im.encode(false)
+    };
+    cases.push(Case {
+        name: "unsorted_stamps",
+        input: edit_topic(dir, "unsorted_stamps", DEPTH, |k, d| match k {
+            10 => Edit::Replace(restamp(d, stamps[11])),
+            11 => Edit::Replace(restamp(d, stamps[10])),
+            _ => Edit::Keep,
+        }),
+        expect: Expect::Warning(
+            "1 message(s) stamped earlier than the one before (e.g. message 11",
+        ),
+    });
+    cases.push(Case {
+        name: "duplicate_stamps",
+        input: edit_topic(dir, "duplicate_stamps", DEPTH, |k, d| match k {
+            11 => Edit::Replace(restamp(d, stamps[10])),
+            _ => Edit::Keep,
+        }),
+        expect: Expect::Warning(
+            "1 message(s) share the stamp of an earlier one (e.g. messages 10 and 11",
+        ),
+    });
+    let orient = |k: u64, d: &[u8], f: fn([f64; 4]) -> [f64; 4]| {
+        if k != 7 {
+            return Edit::Keep;
+        }
+        let mut p = PoseStamped::decode(d).unwrap();
+        p.pose.orientation = f(p.pose.orientation);
+        Edit::Replace(p.encode(false))
+    };
+    cases.push(Case {
+        name: "zero_quaternion",
+        input: edit_topic(dir, "zero_quaternion", topics::EE_POSE, |k, d| {
+            orient(k, d, |_| [0.0; 4])
+        }),
+        expect: Expect::Error(&[
+            topics::EE_POSE,
+            "message 7 of topic",
+            "not a unit quaternion",
+        ]),
+    });
+    cases.push(Case {
+        name: "far_quaternion",
+        input: edit_topic(dir, "far_quaternion", topics::EE_POSE, |k, d| {
+            orient(k, d, |q| q.map(|v| 2.0 * v))
+        }),
+        expect: Expect::Error(&[
+            topics::EE_POSE,
+            "message 7 of topic",
+            "not a unit quaternion",
+        ]),
+    });
+    cases
+}
+
+/// Files under `dir` whose name ends in `.tmp` (a partial write).
+fn partial_files(dir: &Path) -> Vec<PathBuf> {
+    let mut found = Vec::new();
+    let mut stack = vec![dir.to_path_buf()];
+    while let Some(d) = stack.pop() {
+        // A directory never created has nothing partial in it.
+        let Ok(rd) = std::fs::read_dir(&d) else {
+            continue;
+        };
+        for e in rd {
+            let p = e.unwrap().path();
+            if p.to_string_lossy().ends_with(".tmp") {
+                found.push(p.clone());
+            }
+            if p.is_dir() {
+                stack.push(p);
+            }
+        }
+    }
+    found
+}
+
+/// Every fault case of the table, in one batch with an intact bag: each comes to its expected
+/// outcome, nothing panics, the intact bag and the recovered ones are in the dataset, and no
+/// partial file is left.
+#[test]
+fn the_fault_suite_comes_to_the_outcomes_of_its_table() {
+    let dir = temp_dir("faults", "suite");
+    let inputs = dir.join("inputs");
+    std::fs::create_dir_all(&inputs).unwrap();
+    let cases = fault_cases(&inputs);
+    let good = inputs.join("intact.mcap");
+    std::fs::copy(repo("data_samples/bags/episode_003.mcap"), &good).unwrap();
+    let mut bags: Vec<PathBuf> = cases.iter().map(|c| c.input.clone()).collect();
+    bags.push(good.clone());
+    let out = dir.join("out");
+    let s = run_ingest(
+        &bags,
+        &sample_pipeline(),
+        &out,
+        &IngestOptions {
+            jobs: 2,
+            ..IngestOptions::default()
+        },
+        &NoProgress,
+    )
+    .unwrap();
+    let find = |p: &Path| s.outcomes.iter().find(|o| o.path == p).unwrap();
+    assert!(matches!(find(&good).status, BagStatus::Converted { .. }));
+    let mut converted = 1;
+    let mut seen = Vec::new();
+    let mut wrong: Vec<String> = Vec::new();
+    let mut check = |ok: bool, why: String| {
+        if !ok {
+            wrong.push(why);
+        }
+    };
+    for c in &cases {
+        let o = find(&c.input);
+        let shown = c.input.display().to_string();
+        let what = format!("{}: {:?}", c.name, o.status);
+        seen.push(format!(
+            "{} -> {}",
+            c.name,
+            match &o.status {
+                BagStatus::Converted { frames, .. } => format!("converted {frames} frames"),
+                BagStatus::Skipped => "skipped".into(),
+                BagStatus::Failed(e) => format!("failed: {e}"),
+            }
+        ));
+        if let BagStatus::Failed(e) = &o.status {
+            check(!e.contains("panicked"), format!("{what}: a panic"));
+            check(
+                e.contains(&shown),
+                format!("{what}: does not name the file"),
+            );
+        }
+        match (c.expect, &o.status) {
+            (Expect::Error(texts), BagStatus::Failed(e)) => {
+                for t in texts {
+                    check(e.contains(t), format!("{what}: no `{t}`"));
+                }
+            }
+            (Expect::Warning(text), BagStatus::Converted { warnings, .. }) => {
+                converted += 1;
+                assert!(
+                    warnings
+                        .iter()
+                        .any(|w| w.contains(text) && w.contains(&shown)),
+                    "{what}: no warning naming the file with `{text}`"
+                );
+            }
+            (Expect::Dropped(reason), status) => {
+                let counted = match status {
+                    BagStatus::Converted { drops, .. } => {
+                        converted += 1;
+                        drops.iter().any(|(r, n)| r.contains(reason) && n > 0)
+                    }
+                    BagStatus::Failed(e) => e.contains(reason),
+                    BagStatus::Skipped => false,
+                };
+                check(counted, format!("{what}: `{reason}` not counted"));
+            }
+            (Expect::NoPanic, status) => {
+                if matches!(status, BagStatus::Converted { .. }) {
+                    converted += 1;
+                }
+            }
+            _ => check(false, format!("{what}: expected {:?}", c.expect)),
+        }
+    }
+    assert!(wrong.is_empty(), "{}", wrong.join("\n"));
+    eprintln!("{} fault cases:\n{}", cases.len(), seen.join("\n"));
+    assert_eq!(s.episodes, converted, "{}", seen.join("\n"));
+    assert!(partial_files(&out).is_empty());
+    let cache = Path::new(&format!("{}.cache", out.display())).to_path_buf();
+    assert!(partial_files(&cache).is_empty());
+    let parts = std::fs::read_dir(cache.join("parts")).unwrap().count() as u64;
+    assert_eq!(parts, converted);
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
+/// A crop box that keeps nothing: every tick of every bag is dropped as `too few points`,
+/// counted; every bag fails naming its file and the count; no dataset and no partial file.
+#[test]
+fn a_crop_box_that_keeps_nothing_is_a_counted_drop_and_no_dataset() {
+    let dir = temp_dir("faults", "crop");
+    let mut p = sample_pipeline();
+    p.ingest.crop_min = [5.0, 5.0, 5.0];
+    p.ingest.crop_max = [6.0, 6.0, 6.0];
+    let bags = vec![
+        repo("data_samples/bags/episode_000"),
+        repo("data_samples/bags/episode_001.mcap"),
+    ];
+    let out = dir.join("out");
+    let s = run_ingest(
+        &bags,
+        &p,
+        &out,
+        &IngestOptions {
+            jobs: 2,
+            ..IngestOptions::default()
+        },
+        &NoProgress,
+    )
+    .unwrap();
+    assert_eq!(s.failed(), 2, "{:?}", s.outcomes);
+    for o in &s.outcomes {
+        let BagStatus::Failed(e) = &o.status else {
+            panic!("{:?}", o)
+        };
+        assert!(e.contains(&o.path.display().to_string()), "{e}");
+        assert!(e.contains("too few points"), "{e}");
+    }
+    assert_eq!(s.episodes, 0);
+    assert!(!out.join("meta/info.json").exists());
+    assert!(partial_files(&dir).is_empty());
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
+/// Canon's input, a clouds dataset, with a missing or damaged file: an error naming that file
+/// (never a dataset with episodes silently missing); and a damaged
+/// part in canon's own cache is recomputed rather than trusted, giving the same dataset.
+#[test]
+fn a_clouds_dataset_with_a_missing_or_damaged_part_is_an_error_naming_it() {
+    use canopy::canon::stage::{CanonOptions, canonicalize_dataset};
+    let dir = temp_dir("faults", "canon-input");
+    let p = sample_pipeline();
+    let clouds = dir.join("clouds");
+    crate::support::ingest(
+        &[
+            repo("data_samples/bags/episode_000"),
+            repo("data_samples/bags/episode_001.mcap"),
+        ],
+        &p,
+        &clouds,
+    );
+    let canon = |input: &Path, out: &Path| {
+        canonicalize_dataset(
+            input,
+            out,
+            &p.canon,
+            &p.resolved_toml().unwrap(),
+            &CanonOptions::default(),
+            &mut |_| {},
+        )
+    };
+    let reference = dir.join("reference");
+    canon(&clouds, &reference).unwrap();
+
+    let data = "data/chunk-000/file-000.parquet";
+    let episodes = "meta/episodes/chunk-000/file-000.parquet";
+    type Damage = fn(&Path);
+    let damages: [(&str, &str, Damage); 4] = [
+        ("data_missing", data, |f| std::fs::remove_file(f).unwrap()),
+        ("data_cut", data, |f| {
+            let b = std::fs::read(f).unwrap();
+            std::fs::write(f, &b[..b.len() / 2]).unwrap();
+        }),
+        ("data_flipped", data, |f| {
+            let mut b = std::fs::read(f).unwrap();
+            let at = b.len() / 3;
+            for x in &mut b[at..at + 64] {
+                *x ^= 0xa5;
+            }
+            std::fs::write(f, b).unwrap();
+        }),
+        ("episodes_missing", episodes, |f| {
+            std::fs::remove_file(f).unwrap()
+        }),
+    ];
+    for (name, rel, damage) in damages {
+        let input = dir.join(name);
+        copy_tree(&clouds, &input);
+        let file = input.join(rel);
+        damage(&file);
+        let out = dir.join(format!("{name}-out"));
+        let e = canon(&input, &out).unwrap_err();
+        let text = canopy::error_text::chain(&e);
+        assert!(
+            text.contains(&file.display().to_string()),
+            "{name}: names the file: {text}"
+        );
+        assert!(!out.join("meta/info.json").exists(), "{name}");
+        assert!(partial_files(&out).is_empty(), "{name}");
+    }
+
+    // canon's own cached part, cut: recomputed, the same dataset.
+    let parts = dir.join("reference.cache/parts");
+    let part = std::fs::read_dir(&parts)
+        .unwrap()
+        .next()
+        .unwrap()
+        .unwrap()
+        .path();
+    let before = std::fs::read(reference.join(data)).unwrap();
+    let b = std::fs::read(&part).unwrap();
+    std::fs::write(&part, &b[..b.len() / 2]).unwrap();
+    let s = canon(&clouds, &reference).unwrap();
+    assert_eq!((s.computed, s.skipped), (1, 1));
+    assert_eq!(std::fs::read(reference.join(data)).unwrap(), before);
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
+fn copy_tree(from: &Path, to: &Path) {
+    std::fs::create_dir_all(to).unwrap();
+    for e in std::fs::read_dir(from).unwrap() {
+        let e = e.unwrap();
+        let target = to.join(e.file_name());
+        if e.file_type().unwrap().is_dir() {
+            copy_tree(&e.path(), &target);
+        } else {
+            std::fs::copy(e.path(), &target).unwrap();
+        }
+    }
+}
