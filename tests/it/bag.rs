@@ -710,8 +710,11 @@ fn mcap_writer_takes_a_publish_time() {
     );
 }
 
-/// Cuts an MCAP file at many lengths: every cut opens with an error or streams with an error
-/// item at the end, never a panic, and never yields more messages than the whole file.
+/// Cuts an MCAP file at many lengths: every cut opens with an error or streams, never a panic,
+/// never more messages than the whole file. Where the open-time scan stopped early (and warned,
+/// naming how many messages are readable), the stream delivers exactly those and ends there, as
+/// a recorder killed mid-write leaves a file to be read (issue 12); otherwise it ends with an
+/// error item.
 #[test]
 fn truncated_mcap_is_an_error_not_a_panic() {
     let s = Scratch::new("trunc");
@@ -728,10 +731,19 @@ fn truncated_mcap_is_an_error_not_a_panic() {
         let items: Vec<Result<RawMessage, BagError>> = bag.messages().collect();
         let ok = items.iter().filter(|r| r.is_ok()).count();
         assert!(ok <= 40);
-        assert!(
-            items.last().is_some_and(|r| r.is_err()),
-            "cut at {cut}: a truncated file ends with an error"
-        );
+        if bag.warnings().iter().any(|w| w.contains("stopped early")) {
+            assert_eq!(
+                ok,
+                items.len(),
+                "cut at {cut}: the readable messages, no error"
+            );
+            assert_eq!(ok as u64, bag.message_count(), "cut at {cut}");
+        } else {
+            assert!(
+                items.last().is_some_and(|r| r.is_err()),
+                "cut at {cut}: a truncated file ends with an error"
+            );
+        }
         if ok > 0 {
             saw_partial = true;
             assert!(bag.warnings().iter().any(|w| w.contains("stopped early")));

@@ -1052,37 +1052,61 @@ fn a_clouds_dataset_with_a_missing_or_damaged_part_is_an_error_naming_it() {
     let data = "data/chunk-000/file-000.parquet";
     let episodes = "meta/episodes/chunk-000/file-000.parquet";
     type Damage = fn(&Path);
-    let damages: [(&str, &str, Damage); 4] = [
-        ("data_missing", data, |f| std::fs::remove_file(f).unwrap()),
-        ("data_cut", data, |f| {
-            let b = std::fs::read(f).unwrap();
-            std::fs::write(f, &b[..b.len() / 2]).unwrap();
-        }),
-        ("data_flipped", data, |f| {
-            let mut b = std::fs::read(f).unwrap();
-            let at = b.len() / 3;
-            for x in &mut b[at..at + 64] {
-                *x ^= 0xa5;
-            }
-            std::fs::write(f, b).unwrap();
-        }),
-        ("episodes_missing", episodes, |f| {
-            std::fs::remove_file(f).unwrap()
-        }),
+    // (case, file, damage, must fail): Parquet pages carry no checksum (parquet-rs writes
+    // none), so bytes flipped inside zstd page data may decode to other values unnoticed;
+    // there only "no panic" is promised. A flip in the footer's metadata is always caught.
+    let damages: [(&str, &str, Damage, bool); 5] = [
+        (
+            "data_missing",
+            data,
+            |f| std::fs::remove_file(f).unwrap(),
+            true,
+        ),
+        (
+            "data_cut",
+            data,
+            |f| {
+                let b = std::fs::read(f).unwrap();
+                std::fs::write(f, &b[..b.len() / 2]).unwrap();
+            },
+            true,
+        ),
+        (
+            "data_footer_flipped",
+            data,
+            |f| flip_64(f, |n| n - 8 - 200),
+            true,
+        ),
+        ("data_page_flipped", data, |f| flip_64(f, |n| n / 3), false),
+        (
+            "episodes_missing",
+            episodes,
+            |f| std::fs::remove_file(f).unwrap(),
+            true,
+        ),
     ];
-    for (name, rel, damage) in damages {
+    for (name, rel, damage, must_fail) in damages {
         let input = dir.join(name);
         copy_tree(&clouds, &input);
         let file = input.join(rel);
         damage(&file);
         let out = dir.join(format!("{name}-out"));
-        let e = canon(&input, &out).unwrap_err();
-        let text = canopy::error_text::chain(&e);
-        assert!(
-            text.contains(&file.display().to_string()),
-            "{name}: names the file: {text}"
-        );
-        assert!(!out.join("meta/info.json").exists(), "{name}");
+        match canon(&input, &out) {
+            Err(e) => {
+                let text = canopy::error_text::chain(&e);
+                // A missing episodes table is named by the pattern of its files.
+                let shown = match name {
+                    "episodes_missing" => format!(
+                        "{}: not a complete dataset: no meta/episodes/",
+                        input.display()
+                    ),
+                    _ => file.display().to_string(),
+                };
+                assert!(text.contains(&shown), "{name}: names the file: {text}");
+                assert!(!out.join("meta/info.json").exists(), "{name}");
+            }
+            Ok(s) => assert!(!must_fail, "{name}: {s:?}"),
+        }
         assert!(partial_files(&out).is_empty(), "{name}");
     }
 
@@ -1101,6 +1125,16 @@ fn a_clouds_dataset_with_a_missing_or_damaged_part_is_an_error_naming_it() {
     assert_eq!((s.computed, s.skipped), (1, 1));
     assert_eq!(std::fs::read(reference.join(data)).unwrap(), before);
     std::fs::remove_dir_all(&dir).unwrap();
+}
+
+/// Flips 64 bytes of `f` from `at(file length)`.
+fn flip_64(f: &Path, at: fn(usize) -> usize) {
+    let mut b = std::fs::read(f).unwrap();
+    let at = at(b.len());
+    for x in &mut b[at..at + 64] {
+        *x ^= 0xa5;
+    }
+    std::fs::write(f, b).unwrap();
 }
 
 fn copy_tree(from: &Path, to: &Path) {

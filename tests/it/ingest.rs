@@ -459,7 +459,8 @@ fn sample_bags_convert_and_match_the_script() {
     std::fs::remove_dir_all(&out).unwrap();
 }
 
-/// One broken bag does not stop the batch: it is reported with its file, the others convert.
+/// One broken bag does not stop the batch: it is reported with its file, the others convert. A
+/// truncated MCAP converts the whole chunks before the cut, with a warning naming the file.
 #[test]
 fn a_broken_bag_fails_alone() {
     let dir = temp_dir("ingest", "broken");
@@ -484,8 +485,26 @@ fn a_broken_bag_fails_alone() {
         &NoProgress,
     )
     .unwrap();
-    assert_eq!(summary.failed(), 2, "{:?}", summary.outcomes);
-    assert_eq!(summary.episodes, 1);
+    assert_eq!(summary.failed(), 1, "{:?}", summary.outcomes);
+    assert_eq!(summary.episodes, 2);
+    let cut = summary
+        .outcomes
+        .iter()
+        .find(|o| o.path.ends_with("b_truncated.mcap"))
+        .unwrap();
+    let BagStatus::Converted {
+        warnings, frames, ..
+    } = &cut.status
+    else {
+        panic!("{:?}", cut.status)
+    };
+    assert!((1..30).contains(frames), "{frames}");
+    assert!(
+        warnings
+            .iter()
+            .any(|w| w.starts_with(&cut.path.display().to_string()) && w.contains("stopped early")),
+        "{warnings:?}"
+    );
     for o in &summary.outcomes {
         if let BagStatus::Failed(e) = &o.status {
             let name = o.path.file_name().unwrap().to_string_lossy().into_owned();
