@@ -428,7 +428,7 @@ fn feature_names_that_are_not_a_flat_list_are_an_error() {
 // | mcap_cut_random_{0,1,2}      | MCAP cut at seeded random offsets                     | no panic  |
 // | mcap_flip_chunk_data         | one byte flipped in a chunk's compressed records      | error     |
 // | mcap_flip_chunk_crc          | one byte flipped in a chunk's CRC                     | error     |
-// | mcap_flip_summary            | one byte flipped in the summary (CRC'd by the footer) | warning   |
+// | mcap_flip_summary            | one byte flipped in the summary (CRC'd by the footer) | error     |
 // | db3_cut                      | the .db3 cut at 60 %                                  | error     |
 // | db3_bad_page                 | one page of the .db3 overwritten with garbage         | error     |
 // | yaml_missing                 | metadata.yaml removed                                 | warning   |
@@ -1148,4 +1148,47 @@ fn copy_tree(from: &Path, to: &Path) {
             std::fs::copy(e.path(), &target).unwrap();
         }
     }
+}
+
+/// A damaged input episode costs only that episode in canon: the other inputs' parts are
+/// computed and cached, the error names the file and counts the failures, no dataset is
+/// written; once the input is mended, a re-run computes only the failed episode.
+#[test]
+fn a_damaged_canon_input_costs_only_its_episode() {
+    use canopy::canon::stage::{CanonOptions, canonicalize_datasets};
+    let dir = temp_dir("faults", "canon-batch");
+    let p = sample_pipeline();
+    let (a, b) = (dir.join("clouds_a"), dir.join("clouds_b"));
+    crate::support::ingest(&[repo("data_samples/bags/episode_000")], &p, &a);
+    crate::support::ingest(&[repo("data_samples/bags/episode_001.mcap")], &p, &b);
+    let data = b.join("data/chunk-000/file-000.parquet");
+    let intact = std::fs::read(&data).unwrap();
+    // The first page header garbled, the footer intact: the dataset opens, its episode fails.
+    flip_64(&data, |_| 4);
+    let out = dir.join("canonical");
+    let canon = || {
+        canonicalize_datasets(
+            &[a.as_path(), b.as_path()],
+            &out,
+            &p.canon,
+            &p.resolved_toml().unwrap(),
+            &CanonOptions::default(),
+            &mut |_| {},
+        )
+    };
+    let text = canopy::error_text::chain(&canon().unwrap_err());
+    assert!(
+        text.starts_with("1 of 2 episodes failed (the others' parts are cached); the first: "),
+        "{text}"
+    );
+    assert!(text.contains(&data.display().to_string()), "{text}");
+    assert!(!out.join("meta/info.json").exists());
+    let parts = dir.join("canonical.cache/parts");
+    assert_eq!(std::fs::read_dir(&parts).unwrap().count(), 1);
+    assert!(partial_files(&dir).is_empty());
+
+    std::fs::write(&data, &intact).unwrap();
+    let s = canon().unwrap();
+    assert_eq!((s.computed, s.skipped, s.episodes), (1, 1, 2));
+    std::fs::remove_dir_all(&dir).unwrap();
 }
