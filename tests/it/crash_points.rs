@@ -199,7 +199,7 @@ fn every_crash_point(stage: &Stage, dir: &Path, old: Option<&Tree>, new: &Tree) 
     (POINTS.len(), stops.into_inner())
 }
 
-/// `KILLS` SIGKILLs after seeded random delays in [0, 1.2 x an uninterrupted run's time].
+/// `KILLS` SIGKILLs after seeded random delays in [0, 1.2 x an uninterrupted run's time] (Unix).
 fn random_kills(
     stage: &Stage,
     dir: &Path,
@@ -210,22 +210,30 @@ fn random_kills(
 ) {
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
     let case = dir.join("kill");
-    let mut killed = 0;
+    let (mut killed, mut incomplete) = (0, 0);
     for k in 0..KILLS {
         let delay = took.mul_f64(rng.random_range(0.0..1.2));
         stage.prepare(&case);
         let mut child = stage.command(&case).spawn().unwrap();
         std::thread::sleep(delay);
-        // An error only when it has already exited (the delay outlived the run).
-        if child.kill().is_ok() {
+        // Fails only once reaped; a run that ended before the delay is not killed.
+        let _ = child.kill();
+        let status = child.wait().unwrap();
+        if std::os::unix::process::ExitStatusExt::signal(&status) == Some(9) {
             killed += 1;
         }
-        child.wait().unwrap();
+        if !case.join("out/meta/info.json").exists() {
+            incomplete += 1;
+        }
         let what = format!("kill {k} after {delay:?}");
         check_stopped(&case, old, new, &what);
         check_rerun(stage, &case, new, &what);
     }
     // Most delays fall inside the run.
+    eprintln!(
+        "{}: {killed} of {KILLS} kills landed, {incomplete} left no info.json",
+        stage.bin
+    );
     assert!(killed >= KILLS / 2, "{killed} of {KILLS} kills landed");
 }
 

@@ -6,6 +6,7 @@ mod canon_stage;
 mod cli;
 mod cloud;
 mod config;
+#[cfg(unix)]
 mod crash_points;
 mod dataset;
 mod eval_metrics;
