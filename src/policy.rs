@@ -17,6 +17,7 @@ use crate::canon::knn::knn;
 use crate::canon::select::estimator_for;
 use crate::config::{Estimator, ObsFrame, Pipeline, RotationSource};
 use crate::model::ddim::DdimScheduler;
+use crate::model::device::DeviceChoice;
 use crate::model::learned::RawObservation as LearnedRaw;
 use crate::model::policy_net::{HeadSpec, ObsShape, Observation, PolicyNet};
 use crate::train::TrainError;
@@ -52,11 +53,16 @@ pub struct Policy {
 
 impl Policy {
     /// The EMA weights of checkpoint `which` of run `run`, with the run's normalizer and
-    /// canonicalization.
+    /// canonicalization, on the CPU.
     pub fn load(run: &Path, which: Which) -> Result<Policy, TrainError> {
+        Policy::load_on(run, which, DeviceChoice::Cpu)
+    }
+
+    /// [`Policy::load`] onto `device` (a GPU needs its cargo feature).
+    pub fn load_on(run: &Path, which: Which, device: DeviceChoice) -> Result<Policy, TrainError> {
         let info = RunInfo::load(run)?;
         let normalizer = Normalizer::load(&run.join(STATS_FILE))?;
-        let device = Device::flex();
+        let device = device.device()?;
         let net_cfg = net::net_config(&info)?;
         let template = net_cfg.init(&device, 0)?;
         let checkpoint = checkpoint::resolve(run, &which)?;

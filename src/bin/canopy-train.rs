@@ -6,6 +6,7 @@ use std::process::ExitCode;
 
 use anyhow::{Context, bail};
 use canopy::cli::{self, Stage};
+use canopy::model::device::DeviceChoice;
 use canopy::train::run::TrainOptions;
 use clap::Parser;
 
@@ -35,6 +36,10 @@ struct Args {
     /// Print the parameter count per module of the pipeline's model and exit.
     #[arg(long)]
     summary: bool,
+    /// Where the networks run: `cpu` (default), or `cuda[:N]` / `wgpu` in a build with the
+    /// `cuda` / `wgpu` feature.
+    #[arg(long, default_value = "cpu")]
+    device: String,
     /// No progress bar.
     #[arg(long, short)]
     quiet: bool,
@@ -52,6 +57,7 @@ fn main() -> ExitCode {
 
 fn real_main() -> anyhow::Result<()> {
     let args = Args::parse();
+    let device: DeviceChoice = args.device.parse()?;
     if let Some(run) = &args.resume {
         let info = canopy::train::run_info::RunInfo::load(run)?;
         let summary = cli::train::run(&cli::train::TrainArgs {
@@ -62,6 +68,7 @@ fn real_main() -> anyhow::Result<()> {
                 resume: true,
                 minutes: args.minutes,
                 stop_after: None,
+                device,
             },
             quiet: args.quiet,
         })?;
@@ -93,6 +100,7 @@ fn real_main() -> anyhow::Result<()> {
             resume: false,
             minutes: args.minutes,
             stop_after: None,
+            device,
         },
         quiet: args.quiet,
     })?;

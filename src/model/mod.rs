@@ -13,6 +13,7 @@
 //! - [`learned`]: `rotation = "learned"`: raw inputs and targets expressed in the VN's frame.
 //! - [`encoder`]: the aggregation encoder of the canonical cloud and the state MLP.
 //! - [`unet`]: the official `ConditionalUnet1D` noise-prediction network.
+//! - [`device`]: the device by name (`cpu`, `cuda[:N]`, `wgpu`; GPUs behind cargo features).
 //! - [`ddim`]: the DDIM noise scheduler (diffusers 0.11.1 or current `step`).
 //! - [`schedule`]: the EMA decay and the warm-up + cosine LR factor.
 //! - [`vn_torch`]: the official VN parameter names and shapes, and loading them.
@@ -20,6 +21,7 @@
 //! - [`weights`]: weight provenance (SHA-256) and burnpack save / load.
 
 pub mod ddim;
+pub mod device;
 pub mod encoder;
 pub mod error;
 pub mod flow;

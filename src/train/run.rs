@@ -32,6 +32,7 @@ use crate::dataset::atomic::create_dir_all;
 use crate::dataset::layout::CANON_META_PATH;
 use crate::error_text::chain;
 use crate::model::ddim::DdimScheduler;
+use crate::model::device::DeviceChoice;
 use crate::model::learned::IsotropicScales;
 use crate::model::policy_net::{HeadSpec, LossInputs, LossKind, ObsShape, Observation, PolicyNet};
 use crate::model::schedule::{EmaConfig, lr_factor};
@@ -46,6 +47,9 @@ pub struct TrainOptions {
     pub minutes: Option<f64>,
     /// Stop after this step (tests: an interrupted run); a checkpoint is written there.
     pub stop_after: Option<u64>,
+    /// Where the networks run (`cpu` by default). Resume is exact on the same device and
+    /// thread count.
+    pub device: DeviceChoice,
 }
 
 /// What the loop reports while it runs (the CLI draws its bar from these).
@@ -113,7 +117,7 @@ pub fn train(
         )));
     }
 
-    let device = Device::flex();
+    let device = options.device.device()?;
     let ad = device.clone().autodiff();
     let head = net::head_spec(&info)?;
     let scheduler = net::scheduler(cfg)?;
