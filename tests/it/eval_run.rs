@@ -343,3 +343,36 @@ fn a_learned_rotation_run_stays_within_five_percent_under_se3() {
     assert!(worst <= 1.05, "{q:?}");
     std::fs::remove_dir_all(&root).unwrap();
 }
+
+/// `--episodes`, `--transform` and `--checkpoint` as the binary parses them; a bad value is an
+/// error that quotes it and says what is expected.
+#[test]
+fn episode_lists_and_transforms_parse_and_bad_ones_are_named() {
+    use canopy::cli::eval::{parse_checkpoint, parse_episodes, parse_transform};
+    assert_eq!(parse_episodes("val").unwrap(), Episodes::Val);
+    assert_eq!(parse_episodes("all").unwrap(), Episodes::All);
+    assert_eq!(
+        parse_episodes("0, 3,1:2").unwrap(),
+        Episodes::List(vec![(None, 0), (None, 3), (Some(1), 2)])
+    );
+    for bad in ["", "x", "1:", "-1", "1:2:3", "0,,1"] {
+        match parse_episodes(bad) {
+            Err(CliError::Usage(m)) => {
+                assert!(
+                    m.contains(&format!("{bad:?}")) && m.contains("val, all"),
+                    "{m}"
+                )
+            }
+            other => panic!("{bad:?}: {other:?}"),
+        }
+    }
+    assert_eq!(parse_transform("se3").unwrap(), TransformGroup::Se3);
+    assert_eq!(parse_transform("so2").unwrap(), TransformGroup::So2);
+    assert!(matches!(parse_transform("so3"), Err(CliError::Usage(m)) if m.contains("so2, se3")));
+    assert_eq!(parse_checkpoint("best"), Which::Best);
+    assert_eq!(parse_checkpoint("last"), Which::Last);
+    assert_eq!(
+        parse_checkpoint("r/checkpoints/step-0000010"),
+        Which::Path(PathBuf::from("r/checkpoints/step-0000010"))
+    );
+}
