@@ -20,9 +20,15 @@ use canopy::geometry::{mat3_mul, matrix_from_rot6d, rotation_angle, vec3_add};
 use canopy::train::checkpoint::Which;
 use canopy::train::run::{TrainOptions, train};
 
-/// The sample's clouds (all four bags) and their canonical dataset under `group`, in `root`.
+/// The sample's clouds (all four bags) and their canonical dataset under each of `groups`, in
+/// `root`.
 fn sample_data(root: &Path, groups: &[Group]) -> Vec<PathBuf> {
+    sample_data_with(root, groups, ActionKind::Absolute)
+}
+
+fn sample_data_with(root: &Path, groups: &[Group], control: ActionKind) -> Vec<PathBuf> {
     let mut pipeline = Pipeline::load(&repo("pipelines/sample.toml")).unwrap();
+    pipeline.ingest.control = control;
     let clouds = root.join("clouds");
     ingest(&[repo("data_samples/bags")], &pipeline, &clouds);
     groups
@@ -301,6 +307,32 @@ fn a_pca_so2_run_is_invariant_under_so2_only() {
     );
     assert!(dev <= 1e-4, "max |ratio - 1| = {dev}");
     assert!(off > 0.05, "so2 frames under full rotations: {off}");
+    std::fs::remove_dir_all(&root).unwrap();
+}
+
+/// Relative actions: the motion conjugates ΔA (G·ΔA·G⁻¹) and the errors are of the poses they
+/// chain to from S_t, so a pca so3 run is as invariant as with absolute actions.
+#[test]
+fn a_relative_action_pca_run_is_invariant_under_se3() {
+    let root = temp_dir("eval", "relative");
+    let data = sample_data_with(&root, &[Group::So3], ActionKind::Relative);
+    let run_dir = root.join("run");
+    tiny_run(&data[0], &run_dir, &tiny(20, 10));
+    let r = eval(
+        &run_dir,
+        &data,
+        Episodes::Val,
+        Some((TransformGroup::Se3, 2)),
+        &root.join("eval.json"),
+    )
+    .unwrap();
+    let dev = ratio_deviation(r.ratio.as_ref().unwrap());
+    eprintln!(
+        "relative pca so3 under se3: ratio {:?}, max |ratio - 1| = {dev:e}; plain {:?}",
+        r.ratio, r.overall
+    );
+    assert!(r.overall.position_error_mm.unwrap() > 1.0);
+    assert!(dev <= 1e-4, "max |ratio - 1| = {dev}");
     std::fs::remove_dir_all(&root).unwrap();
 }
 
