@@ -20,9 +20,15 @@ use canopy::geometry::{mat3_mul, matrix_from_rot6d, rotation_angle, vec3_add};
 use canopy::train::checkpoint::Which;
 use canopy::train::run::{TrainOptions, train};
 
-/// The sample's clouds (all four bags) and their canonical dataset under `group`, in `root`.
+/// The sample's clouds (all four bags) and their canonical dataset under each of `groups`, in
+/// `root`.
 fn sample_data(root: &Path, groups: &[Group]) -> Vec<PathBuf> {
+    sample_data_with(root, groups, ActionKind::Absolute)
+}
+
+fn sample_data_with(root: &Path, groups: &[Group], control: ActionKind) -> Vec<PathBuf> {
     let mut pipeline = Pipeline::load(&repo("pipelines/sample.toml")).unwrap();
+    pipeline.ingest.control = control;
     let clouds = root.join("clouds");
     ingest(&[repo("data_samples/bags")], &pipeline, &clouds);
     groups
@@ -304,6 +310,32 @@ fn a_pca_so2_run_is_invariant_under_so2_only() {
     std::fs::remove_dir_all(&root).unwrap();
 }
 
+/// Relative actions: the motion conjugates ΔA (G·ΔA·G⁻¹) and the errors are of the poses they
+/// chain to from S_t, so a pca so3 run is as invariant as with absolute actions.
+#[test]
+fn a_relative_action_pca_run_is_invariant_under_se3() {
+    let root = temp_dir("eval", "relative");
+    let data = sample_data_with(&root, &[Group::So3], ActionKind::Relative);
+    let run_dir = root.join("run");
+    tiny_run(&data[0], &run_dir, &tiny(20, 10));
+    let r = eval(
+        &run_dir,
+        &data,
+        Episodes::Val,
+        Some((TransformGroup::Se3, 2)),
+        &root.join("eval.json"),
+    )
+    .unwrap();
+    let dev = ratio_deviation(r.ratio.as_ref().unwrap());
+    eprintln!(
+        "relative pca so3 under se3: ratio {:?}, max |ratio - 1| = {dev:e}; plain {:?}",
+        r.ratio, r.overall
+    );
+    assert!(r.overall.position_error_mm.unwrap() > 1.0);
+    assert!(dev <= 1e-4, "max |ratio - 1| = {dev}");
+    std::fs::remove_dir_all(&root).unwrap();
+}
+
 /// `rotation = "learned"`: the VN's frames follow the cloud up to its f32 rounding, so the
 /// metrics stay within 5 % under SE(3) (issue 11: ratio ≤ 1.05).
 #[test]
@@ -342,4 +374,37 @@ fn a_learned_rotation_run_stays_within_five_percent_under_se3() {
     );
     assert!(worst <= 1.05, "{q:?}");
     std::fs::remove_dir_all(&root).unwrap();
+}
+
+/// `--episodes`, `--transform` and `--checkpoint` as the binary parses them; a bad value is an
+/// error that quotes it and says what is expected.
+#[test]
+fn episode_lists_and_transforms_parse_and_bad_ones_are_named() {
+    use canopy::cli::eval::{parse_checkpoint, parse_episodes, parse_transform};
+    assert_eq!(parse_episodes("val").unwrap(), Episodes::Val);
+    assert_eq!(parse_episodes("all").unwrap(), Episodes::All);
+    assert_eq!(
+        parse_episodes("0, 3,1:2").unwrap(),
+        Episodes::List(vec![(None, 0), (None, 3), (Some(1), 2)])
+    );
+    for bad in ["", "x", "1:", "-1", "1:2:3", "0,,1"] {
+        match parse_episodes(bad) {
+            Err(CliError::Usage(m)) => {
+                assert!(
+                    m.contains(&format!("{bad:?}")) && m.contains("val, all"),
+                    "{m}"
+                )
+            }
+            other => panic!("{bad:?}: {other:?}"),
+        }
+    }
+    assert_eq!(parse_transform("se3").unwrap(), TransformGroup::Se3);
+    assert_eq!(parse_transform("so2").unwrap(), TransformGroup::So2);
+    assert!(matches!(parse_transform("so3"), Err(CliError::Usage(m)) if m.contains("so2, se3")));
+    assert_eq!(parse_checkpoint("best"), Which::Best);
+    assert_eq!(parse_checkpoint("last"), Which::Last);
+    assert_eq!(
+        parse_checkpoint("r/checkpoints/step-0000010"),
+        Which::Path(PathBuf::from("r/checkpoints/step-0000010"))
+    );
 }
