@@ -12,6 +12,7 @@ use canopy::cli::eval::{
 };
 use canopy::config::{EvalConfig, Pipeline};
 use canopy::eval::run::{EvalOptions, TransformSpec};
+use canopy::model::device::DeviceChoice;
 use canopy::train::run_info::RunInfo;
 use clap::Parser;
 
@@ -50,6 +51,10 @@ struct Args {
     /// The weights: `best`, `last`, or a step directory.
     #[arg(long, default_value = "best")]
     checkpoint: String,
+    /// Where the policy runs: `cpu` (default), or `cuda[:N]` / `wgpu` in a build with the
+    /// `cuda` / `wgpu` feature.
+    #[arg(long, default_value = "cpu")]
+    device: String,
     /// No progress bar.
     #[arg(long, short)]
     quiet: bool,
@@ -105,6 +110,7 @@ fn real_main() -> anyhow::Result<()> {
             transform,
         },
         out: out.clone(),
+        device: args.device.parse::<DeviceChoice>()?,
         quiet: args.quiet,
     })?;
     print!("{}", report(&result, &out));

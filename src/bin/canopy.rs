@@ -50,15 +50,12 @@ fn real_main() -> anyhow::Result<ExitCode> {
             let mut failed: Vec<&str> = Vec::new();
             for stage in Stage::ORDER {
                 match run_stage(stage, &config, quiet) {
-                    Ok(Outcome::Done { report, complete }) => {
+                    Ok(Outcome { report, complete }) => {
                         print!("{report}");
                         if !complete {
                             eprintln!("{stage}: error: some inputs failed to convert");
                             failed.push(stage.name());
                         }
-                    }
-                    Ok(Outcome::NotImplemented) => {
-                        println!("{}", stage.not_implemented_line());
                     }
                     Err(e) => {
                         eprintln!("{stage}: error: {:#}", anyhow::Error::from(e));

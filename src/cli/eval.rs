@@ -11,6 +11,7 @@ use crate::eval::run::{
     Condition, EpisodeSummary, EvalEvent, EvalOptions, EvalResult, TransformSpec, evaluate,
 };
 use crate::eval::transform::TransformGroup;
+use crate::model::device::DeviceChoice;
 use crate::policy::Policy;
 use crate::train::checkpoint::Which;
 use crate::train::data::{TrainData, load};
@@ -95,6 +96,8 @@ pub struct EvalArgs {
     pub options: EvalOptions,
     /// Where `eval.json` goes.
     pub out: PathBuf,
+    /// Where the policy runs.
+    pub device: DeviceChoice,
     pub quiet: bool,
 }
 
@@ -173,7 +176,7 @@ pub fn select_episodes(
 /// Loads the policy and datasets, evaluates with a bar over windows (none with `quiet`) and
 /// writes `eval.json` to `args.out` (temporary file + rename).
 pub fn run(args: &EvalArgs) -> Result<EvalResult, CliError> {
-    let policy = Policy::load(&args.run, args.checkpoint.clone())?;
+    let policy = Policy::load_on(&args.run, args.checkpoint.clone(), args.device)?;
     let data = load(&args.datasets)?;
     let episodes = select_episodes(&args.episodes, &args.run, &data)?;
     let bar = super::progress_bar(

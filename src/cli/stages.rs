@@ -7,6 +7,7 @@ use std::path::PathBuf;
 use super::CliError;
 use crate::config::Pipeline;
 use crate::eval::run::EvalOptions;
+use crate::model::device::DeviceChoice;
 use crate::train::checkpoint::Which;
 use crate::train::run::TrainOptions;
 use crate::train::run_info::RunInfo;
@@ -51,11 +52,6 @@ impl Stage {
         let root = pipeline.run.cache_dir.as_ref()?;
         Some(root.join(self.dir(pipeline).file_name()?))
     }
-
-    /// The line a stage that is not built yet prints (with exit status 2).
-    pub fn not_implemented_line(self) -> String {
-        format!("{self}: not implemented yet")
-    }
 }
 
 impl fmt::Display for Stage {
@@ -64,14 +60,12 @@ impl fmt::Display for Stage {
     }
 }
 
-/// What a stage did.
+/// What a stage did: its summary for the terminal, and whether every input went through
+/// (ingest converts the other bags when one fails, and says so).
 #[derive(Debug, Clone, PartialEq, Eq)]
-pub enum Outcome {
-    /// It ran: its summary for the terminal, and whether every input went through (ingest
-    /// converts the other bags when one fails, and says so).
-    Done { report: String, complete: bool },
-    /// The stage is not built yet: it says so and produces nothing (never a fake result).
-    NotImplemented,
+pub struct Outcome {
+    pub report: String,
+    pub complete: bool,
 }
 
 /// Default parallelism: one bag per core.
@@ -94,7 +88,7 @@ pub fn run_stage(stage: Stage, pipeline: &Pipeline, quiet: bool) -> Result<Outco
                 quiet,
             };
             let summary = super::ingest::run(&args)?;
-            Ok(Outcome::Done {
+            Ok(Outcome {
                 report: super::ingest::report(&summary, &args.out),
                 complete: summary.failed() == 0,
             })
@@ -110,7 +104,7 @@ pub fn run_stage(stage: Stage, pipeline: &Pipeline, quiet: bool) -> Result<Outco
                 quiet,
             };
             let summary = super::canon::run(&args)?;
-            Ok(Outcome::Done {
+            Ok(Outcome {
                 report: super::canon::report(&summary, &args.out),
                 complete: true,
             })
@@ -140,7 +134,7 @@ pub fn run_stage(stage: Stage, pipeline: &Pipeline, quiet: bool) -> Result<Outco
                 quiet,
             };
             let summary = super::train::run(&args)?;
-            Ok(Outcome::Done {
+            Ok(Outcome {
                 report: super::train::report(&summary, &run),
                 complete: true,
             })
@@ -159,10 +153,11 @@ pub fn run_stage(stage: Stage, pipeline: &Pipeline, quiet: bool) -> Result<Outco
                     transform: Some(super::eval::transform_of(&pipeline.eval)),
                 },
                 out: out.clone(),
+                device: DeviceChoice::Cpu,
                 quiet,
             };
             let result = super::eval::run(&args)?;
-            Ok(Outcome::Done {
+            Ok(Outcome {
                 report: super::eval::report(&result, &out),
                 complete: true,
             })

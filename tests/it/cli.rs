@@ -33,10 +33,6 @@ fn stages_in_order_and_their_directories() {
     .map(|(s, d)| (s.to_string(), PathBuf::from(d)))
     .collect();
     assert_eq!(got, want);
-    assert_eq!(
-        Stage::Eval.not_implemented_line(),
-        "eval: not implemented yet"
-    );
     // Eval is built: without a trained run it says which run is missing.
     match run_stage(Stage::Eval, &p, true) {
         Err(CliError::Train(e)) => assert!(e.to_string().contains("/data/out/train"), "{e}"),
@@ -72,9 +68,9 @@ fn run_stage_reports_what_it_did() {
     ];
     p.run.output_dir = root.join("out");
     let (clouds, canonical) = (Stage::Ingest.dir(&p), Stage::Canon.dir(&p));
-    let done = |stage: Stage| match run_stage(stage, &p, true).unwrap() {
-        Outcome::Done { report, complete } => (report, complete),
-        other => panic!("{stage}: {other:?}"),
+    let done = |stage: Stage| {
+        let Outcome { report, complete } = run_stage(stage, &p, true).unwrap();
+        (report, complete)
     };
 
     for (converted, unchanged) in [(2, 0), (0, 2)] {

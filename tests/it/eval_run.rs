@@ -75,6 +75,7 @@ fn eval(
             }),
         },
         out: out.to_path_buf(),
+        device: canopy::model::device::DeviceChoice::Cpu,
         quiet: true,
     })
 }
