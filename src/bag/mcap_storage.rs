@@ -67,13 +67,19 @@ pub struct McapFile {
     pub has_summary: bool,
     /// What stopped the scan of a summary-less file early (truncation, corruption).
     pub scan_error: Option<String>,
+    /// Why a summary section that is there could not be used (the file was scanned instead).
+    pub summary_error: Option<String>,
     pub profile: Option<String>,
     pub library: Option<String>,
 }
 
+/// Every CRC the file has is checked: chunks', and the data and summary sections' (a flipped
+/// bit in a summary the stream reads past fails the file rather than passing unnoticed).
 fn reader_options() -> LinearReaderOptions {
     LinearReaderOptions::default()
         .with_validate_chunk_crcs(true)
+        .with_validate_data_section_crc(true)
+        .with_validate_summary_section_crc(true)
         .with_record_length_limit(RECORD_LENGTH_LIMIT)
 }
 
@@ -100,11 +106,6 @@ fn channel_from(ch: &mcap::Channel<'_>) -> McapChannel {
 fn read_summary(path: &Path) -> Result<Option<mcap::Summary>, BagError> {
     let mut file = std::fs::File::open(path).map_err(|e| BagError::io(path, e))?;
     let size = file.metadata().map_err(|e| BagError::io(path, e))?.len();
-    // A summary the mcap crate could not parse safely is as good as none: the scan reads it all.
-    if check_summary(&mut file, size).is_err() {
-        return Ok(None);
-    }
-    file.rewind().map_err(|e| BagError::io(path, e))?;
     let mcap_err = |source| BagError::Mcap {
         path: path.to_path_buf(),
         at: None,
@@ -142,12 +143,27 @@ impl McapFile {
             time_range: None,
             has_summary: false,
             scan_error: None,
+            summary_error: None,
             profile: None,
             library: None,
         };
         check_magic(read_path, label)?;
-        // A truncated or damaged end is no reason to give up: the scan below reads what is there.
-        let summary = read_summary(read_path).ok().flatten();
+        // A truncated or damaged end is no reason to give up: the scan below reads what is there
+        // (and the bag's warnings say why).
+        // A summary the mcap crate could not parse safely (see `mcap_check`) is not read at all.
+        let checked = std::fs::File::open(read_path)
+            .and_then(|f| Ok((f.metadata()?.len(), f)))
+            .map_err(|e| e.to_string())
+            .and_then(|(size, mut f)| check_summary(&mut f, size));
+        let summary = match checked
+            .and_then(|()| read_summary(read_path).map_err(|e| crate::error_text::chain(&e)))
+        {
+            Ok(s) => s,
+            Err(e) => {
+                file.summary_error = Some(e);
+                None
+            }
+        };
         match summary {
             Some(summary) if summary.stats.is_some() && !summary.channels.is_empty() => {
                 file.has_summary = true;

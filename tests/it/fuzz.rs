@@ -995,14 +995,19 @@ fn mcap_claimed_lengths_are_not_allocated() {
     named(&file, &warnings, "ended in the middle of a record");
     inspect_in_192mb(&file);
 
-    // 2. The summary's Schema name claims 0xffff0000 bytes: the summary is not believed, the
-    //    data section is read instead (its messages all there).
+    // 2. The summary's Schema name claims 0xffff0000 bytes: the summary is not believed and the
+    //    scan stops at that record, past every message of the data section.
     let mut b = talker.clone();
     let (at, _) = first_record(&b, 0x03);
     b[at + 9 + 2..at + 9 + 6].copy_from_slice(&0xffff_0000u32.to_le_bytes());
     let file = dir.join("summary-schema-4GiB.mcap");
     std::fs::write(&file, &b).unwrap();
     let opened = bag::open(&file).unwrap();
+    named(
+        &file,
+        &opened.warnings().join("\n"),
+        "reading stopped early (field 1 of a record with opcode 0x03 claims more than",
+    );
     let original = bag::open(repo("data_samples/real/bags/talker_mcap_v4/talker.mcap")).unwrap();
     assert_eq!(opened.message_count(), original.message_count());
     assert_eq!(

@@ -6,8 +6,11 @@ mod canon_stage;
 mod cli;
 mod cloud;
 mod config;
+#[cfg(unix)]
+mod crash_points;
 mod dataset;
 mod eval_metrics;
+mod eval_run;
 mod faults_input;
 mod fuzz;
 mod geometry;
