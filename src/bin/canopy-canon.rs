@@ -29,6 +29,14 @@ struct Args {
     /// Remove cached parts that are not of these inputs under this config (after finalizing).
     #[arg(long)]
     prune: bool,
+    /// Compute only shard i of n of the input episodes (balanced by frame count) into the
+    /// cache; then finalize with --join.
+    #[arg(long, conflicts_with = "join")]
+    shard: Option<String>,
+    /// Finalize from the cached parts alone (every episode's part must be there; nothing is
+    /// computed); refused while another join holds the cache's lock.
+    #[arg(long)]
+    join: bool,
     /// No progress bar.
     #[arg(long, short)]
     quiet: bool,
@@ -61,7 +69,16 @@ fn real_main() -> anyhow::Result<()> {
             .flatten()
     });
     let out = args.out.unwrap_or_else(|| Stage::Canon.dir(&pipeline));
+    let mode = match (args.shard.as_deref(), args.join) {
+        (Some(s), _) => {
+            let (index, n) = cli::ingest::parse_shard(s)?;
+            canopy::canon::stage::CanonMode::Shard { index, n }
+        }
+        (None, true) => canopy::canon::stage::CanonMode::Join,
+        (None, false) => canopy::canon::stage::CanonMode::All,
+    };
     let summary = cli::canon::run(&cli::canon::CanonArgs {
+        mode,
         pipeline_text: pipeline.resolved_toml()?,
         pipeline,
         inputs,

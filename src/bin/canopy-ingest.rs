@@ -32,9 +32,18 @@ struct Args {
     /// Bags converted in parallel (default: one per core).
     #[arg(long, short)]
     jobs: Option<usize>,
-    /// Convert only shard i of n (sorted inputs i, i+n, ...); finalize with a run without --shard.
-    #[arg(long)]
+    /// Convert only shard i of n (inputs balanced by size) and leave its manifest in the cache;
+    /// then finalize with --join.
+    #[arg(long, conflicts_with = "join")]
     shard: Option<String>,
+    /// Finalize a sharded run from the cached parts and the shards' manifests alone (no bag is
+    /// read: inputs are not needed); refused while another join holds the cache's lock.
+    #[arg(long)]
+    join: bool,
+    /// Record inputs by their path relative to this folder (provenance, episode order, shard
+    /// plan), so every machine of a cluster names them alike; default inputs: this folder.
+    #[arg(long)]
+    input_root: Option<PathBuf>,
     /// No progress bars.
     #[arg(long, short)]
     quiet: bool,
@@ -55,10 +64,12 @@ fn real_main() -> anyhow::Result<bool> {
     let args = Args::parse();
     let pipeline = canopy::config::Pipeline::load(&args.pipeline)
         .with_context(|| format!("loading {}", args.pipeline.display()))?;
-    let inputs = if args.inputs.is_empty() {
-        pipeline.run.inputs.clone()
-    } else {
+    let inputs = if !args.inputs.is_empty() {
         args.inputs
+    } else if let Some(root) = &args.input_root {
+        vec![root.clone()]
+    } else {
+        pipeline.run.inputs.clone()
     };
     // [run] cache_dir goes with the pipeline's own output; `-o` elsewhere defaults beside it.
     let cache_dir = args.cache_dir.or_else(|| {
@@ -73,7 +84,7 @@ fn real_main() -> anyhow::Result<bool> {
         .as_deref()
         .map(cli::ingest::parse_shard)
         .transpose()?;
-    let summary = cli::ingest::run(&cli::ingest::IngestArgs {
+    let ingest = cli::ingest::IngestArgs {
         pipeline,
         inputs,
         out: out.clone(),
@@ -81,8 +92,15 @@ fn real_main() -> anyhow::Result<bool> {
         prune: args.prune,
         jobs: args.jobs.unwrap_or_else(cli::stages::default_jobs),
         shard,
+        input_root: args.input_root,
         quiet: args.quiet,
-    })?;
+    };
+    if args.join {
+        let summary = cli::ingest::join(&ingest)?;
+        print!("{}", cli::ingest::join_report(&summary, &out));
+        return Ok(summary.failed.is_empty());
+    }
+    let summary = cli::ingest::run(&ingest)?;
     print!("{}", cli::ingest::report(&summary, &out));
     Ok(summary.failed() == 0)
 }

@@ -42,6 +42,20 @@ pub const STAGE: &str = "canon";
 /// Version of the canon outputs' definition (bumped when the computation changes).
 pub const CANON_FORMAT: u32 = 2;
 
+/// Which part of the work a run does (issue 12 item 4).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum CanonMode {
+    /// Every episode's part, then finalize.
+    #[default]
+    All,
+    /// Only the parts of shard `index` of `n` (episodes balanced by frame count,
+    /// [`crate::dataset::shards::assign_shards`]); no finalize.
+    Shard { index: usize, n: usize },
+    /// Finalize from the parts on disk (under the cache's join lock): a missing part is an
+    /// error, nothing is computed. The input datasets' episode tables say which parts.
+    Join,
+}
+
 /// Options besides the config.
 pub struct CanonOptions<'a> {
     /// An estimator built by the caller (e.g. `vn` with its weights); `None`: [`estimator_for`].
@@ -55,6 +69,7 @@ pub struct CanonOptions<'a> {
     pub cache_dir: Option<PathBuf>,
     /// After finalizing, drop the cached parts no episode of this run refers to.
     pub prune: bool,
+    pub mode: CanonMode,
 }
 
 impl Default for CanonOptions<'_> {
@@ -65,6 +80,7 @@ impl Default for CanonOptions<'_> {
             threads: std::thread::available_parallelism().map_or(1, |n| n.get()),
             cache_dir: None,
             prune: false,
+            mode: CanonMode::All,
         }
     }
 }
@@ -106,6 +122,8 @@ pub struct CanonSummary {
     pub cache_dir: PathBuf,
     /// What `prune` removed (`None` without it).
     pub pruned: Option<PruneSummary>,
+    /// The run's mode (a shard's summary has no finalize: zeros there).
+    pub mode: CanonMode,
 }
 
 /// One input dataset, checked.
@@ -293,8 +311,43 @@ pub fn canonicalize_datasets(
         batch_frames: opts.batch_frames.max(1),
         threads: opts.threads.max(1),
     };
+    if opts.prune && matches!(opts.mode, CanonMode::Shard { .. }) {
+        return Err(input_err(
+            out,
+            "--prune needs every episode: run it with --join or without a shard",
+        ));
+    }
     let cache = Cache::open(out, opts.cache_dir.as_deref())?;
-    let parts = canon_parts(estimator, &datasets, &cache, &prov, &ep_opts, progress)?;
+    let _lock = match opts.mode {
+        CanonMode::Join => Some(crate::dataset::lock::lock_join(&cache)?),
+        _ => None,
+    };
+    let parts = canon_parts(
+        estimator, &datasets, &cache, &prov, &ep_opts, opts.mode, progress,
+    )?;
+    if matches!(opts.mode, CanonMode::Shard { .. }) {
+        // The parts are the shard's whole output; a join finalizes.
+        return Ok(CanonSummary {
+            estimator: estimator.name().to_string(),
+            group: cfg.group,
+            config_hash,
+            episodes: parts.keys.len(),
+            computed: parts.computed,
+            skipped: parts.skipped,
+            frames: 0,
+            degenerate_frames: parts.degenerate,
+            finalize: FinalizeSummary {
+                episodes: 0,
+                frames: 0,
+                tasks: 0,
+                data_files: Vec::new(),
+                episodes_files: Vec::new(),
+            },
+            cache_dir: cache.root().to_path_buf(),
+            pruned: None,
+            mode: opts.mode,
+        });
+    }
 
     // `meta/canon.json` is staged with the dataset (issue 12 item 2: written after the swap, a
     // kill between left an `info.json` without it). Its frame count is that of the parts, one
@@ -347,6 +400,7 @@ pub fn canonicalize_datasets(
         finalize: fin,
         cache_dir: cache.root().to_path_buf(),
         pruned,
+        mode: opts.mode,
     })
 }
 
@@ -398,15 +452,34 @@ struct Parts {
     degenerate: u64,
 }
 
-/// The part of every input episode: reused when on disk, computed and written otherwise.
+/// Whether each input episode (datasets in order, episodes in order) is this run's to do.
+fn episodes_of_run(datasets: &[Input], mode: CanonMode) -> Vec<bool> {
+    let all = datasets.iter().flat_map(|d| d.ds.episodes());
+    match mode {
+        CanonMode::All | CanonMode::Join => all.map(|_| true).collect(),
+        CanonMode::Shard { index, n } => {
+            let items: Vec<(&str, u64)> = all.map(|e| (e.source.path.as_str(), e.length)).collect();
+            crate::dataset::shards::assign_shards(&items, n)
+                .into_iter()
+                .map(|s| s == index)
+                .collect()
+        }
+    }
+}
+
+/// The part of every input episode of this run: reused when on disk, computed and written
+/// otherwise (in a join: an error).
 fn canon_parts(
     estimator: &dyn FrameEstimator,
     datasets: &[Input],
     cache: &Cache,
     prov: &Provenance,
     opts: &EpisodeOptions,
+    mode: CanonMode,
     progress: &mut dyn FnMut(CanonEvent<'_>),
 ) -> Result<Parts, CanonError> {
+    let mine = episodes_of_run(datasets, mode);
+    let mut flat = 0usize;
     let mut parts = Parts {
         keys: Vec::new(),
         computed: 0,
@@ -417,6 +490,10 @@ fn canon_parts(
     let episodes: usize = datasets.iter().map(|d| d.ds.episodes().len()).sum();
     for d in datasets {
         for (i, ep) in d.ds.episodes().iter().enumerate() {
+            flat += 1;
+            if !mine.get(flat - 1).copied().unwrap_or(false) {
+                continue;
+            }
             let key = PartKey::of(&ep.source, prov)?;
             // A part on disk is reused only if it reads back with the canon columns; a part
             // that does not (truncated by hand, or from an older canon format under the same
@@ -428,6 +505,12 @@ fn canon_parts(
             };
             let (deg, was_skipped) = match reused {
                 Some(deg) => (deg, true),
+                None if mode == CanonMode::Join => {
+                    return Err(DatasetError::MissingPart {
+                        path: key.path(cache),
+                    }
+                    .into());
+                }
                 None => {
                     let computed =
                         d.ds.read_episode(i)

@@ -6,7 +6,9 @@ use std::path::{Path, PathBuf};
 use super::CliError;
 use crate::canon::FrameEstimator;
 use crate::canon::select::in_group;
-use crate::canon::stage::{CanonEvent, CanonOptions, CanonSummary, canonicalize_datasets};
+use crate::canon::stage::{
+    CanonEvent, CanonMode, CanonOptions, CanonSummary, canonicalize_datasets,
+};
 use crate::canon::vn::{Precision, VnFrameEstimator};
 use crate::config::{Estimator, Group, Pipeline};
 use crate::model::VnEstimatorConfig;
@@ -21,6 +23,8 @@ pub struct CanonArgs {
     pub cache_dir: Option<PathBuf>,
     /// Drop cached parts of episodes or configs this run does not use.
     pub prune: bool,
+    /// `--shard i/n`, `--join`, or neither.
+    pub mode: CanonMode,
     pub quiet: bool,
 }
 
@@ -58,6 +62,7 @@ pub fn run(args: &CanonArgs) -> Result<CanonSummary, CliError> {
         estimator: vn.as_deref(),
         cache_dir: args.cache_dir.clone(),
         prune: args.prune,
+        mode: args.mode,
         ..CanonOptions::default()
     };
     let summary = canonicalize_datasets(
@@ -78,6 +83,16 @@ pub fn run(args: &CanonArgs) -> Result<CanonSummary, CliError> {
 
 /// The summary line of a run into `out`, as printed (ends in `\n`).
 pub fn report(s: &CanonSummary, out: &Path) -> String {
+    if let CanonMode::Shard { index, n } = s.mode {
+        return format!(
+            "canon: shard {index}/{n}: {} episodes ({} computed, {} unchanged), {} degenerate frames flagged -> parts in {} (finalize with --join)\n",
+            s.episodes,
+            s.computed,
+            s.skipped,
+            s.degenerate_frames,
+            s.cache_dir.display()
+        );
+    }
     let mut text = format!(
         "canon: {} episodes ({} computed, {} unchanged), {} frames, estimator {} ({}), {} degenerate frames flagged -> {}\n",
         s.episodes,

@@ -11,8 +11,8 @@ use super::CliError;
 use crate::config::Pipeline;
 use crate::dataset::PruneSummary;
 use crate::ingest::{
-    BagOutcome, BagStatus, IngestOptions, IngestProgress, IngestSummary, discover_inputs,
-    run_ingest,
+    BagOutcome, BagStatus, IngestOptions, IngestProgress, IngestSummary, JoinSummary,
+    discover_inputs, join_ingest, run_ingest,
 };
 
 /// Arguments shared by the binary and `canopy run`.
@@ -26,6 +26,8 @@ pub struct IngestArgs {
     pub prune: bool,
     pub jobs: usize,
     pub shard: Option<(usize, usize)>,
+    /// Record inputs relative to this folder (`--input-root`).
+    pub input_root: Option<PathBuf>,
     pub quiet: bool,
 }
 
@@ -129,12 +131,53 @@ pub fn run(args: &IngestArgs) -> Result<IngestSummary, CliError> {
     let options = IngestOptions {
         jobs: args.jobs,
         shard: args.shard,
+        input_root: args.input_root.clone(),
         cache_dir: args.cache_dir.clone(),
         prune: args.prune,
     };
     let summary = run_ingest(&bags, &args.pipeline, &args.out, &options, &bars)?;
     bars.overall.finish_and_clear();
     Ok(summary)
+}
+
+/// `--join`: finalizes `args.out` from the shards' parts and manifests (inputs unused).
+pub fn join(args: &IngestArgs) -> Result<JoinSummary, CliError> {
+    crate::dataset::fault::check_env().map_err(CliError::Usage)?;
+    let bar = super::progress_bar(args.quiet, "ingest join {spinner} {msg} {elapsed}");
+    bar.set_message("finalizing");
+    let s = join_ingest(
+        &args.pipeline,
+        &args.out,
+        args.cache_dir.as_deref(),
+        args.prune,
+    )?;
+    bar.finish_and_clear();
+    Ok(s)
+}
+
+/// The summary of a join into `out`, as printed (every line ends in `\n`).
+pub fn join_report(s: &JoinSummary, out: &Path) -> String {
+    let mut text = format!(
+        "ingest: joined {} shards -> {}: {} episodes, {} frames, {} data files, {:.1} s\n",
+        s.shards,
+        out.display(),
+        s.episodes,
+        s.frames,
+        s.data_files,
+        s.seconds
+    );
+    if !s.failed.is_empty() {
+        let _ = writeln!(
+            text,
+            "ingest: {} inputs failed in their shards and are not in the dataset: {}",
+            s.failed.len(),
+            s.failed.join(", ")
+        );
+    }
+    if let Some(p) = &s.pruned {
+        let _ = writeln!(text, "ingest: {}", pruned_line(p, &s.cache_dir));
+    }
+    text
 }
 
 /// The summary of a run into `out`, as printed: one line of totals, then dropped frames,

@@ -91,6 +91,7 @@ pub fn run_stage(stage: Stage, pipeline: &Pipeline, quiet: bool) -> Result<Outco
                 prune: false,
                 jobs: default_jobs(),
                 shard: None,
+                input_root: None,
                 quiet,
             };
             let summary = super::ingest::run(&args)?;
@@ -107,6 +108,7 @@ pub fn run_stage(stage: Stage, pipeline: &Pipeline, quiet: bool) -> Result<Outco
                 out: Stage::Canon.dir(pipeline),
                 cache_dir: Stage::Canon.cache_dir(pipeline),
                 prune: false,
+                mode: crate::canon::stage::CanonMode::All,
                 quiet,
             };
             let summary = super::canon::run(&args)?;

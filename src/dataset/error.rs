@@ -82,6 +82,14 @@ pub enum DatasetError {
     /// A dataset directory that is not (or not yet) a complete dataset.
     #[error("{path}: not a complete dataset: {reason}")]
     NotADataset { path: PathBuf, reason: String },
+    /// Another process holds the cache's join lock (`--join`, [`super::lock`]).
+    #[error(
+        "{path}: held by another join ({holder}); one join at a time per cache: wait for it to finish, then re-run"
+    )]
+    Locked { path: PathBuf, holder: String },
+    /// A sharded run's manifests do not add up to one complete run ([`super::shards`]).
+    #[error("{dir}: {reason}")]
+    Shards { dir: PathBuf, reason: String },
     /// An episode index outside the dataset.
     #[error("episode {episode} is out of range (the dataset has {total})")]
     EpisodeOutOfRange { episode: usize, total: usize },

@@ -52,6 +52,11 @@ pub const TRASH_DIR: &str = "previous.tmp";
 /// The staging and trash directories of the old layout, inside the dataset.
 pub const LEGACY_TEMP_DIRS: [&str; 2] = [".finalize.tmp", ".previous.tmp"];
 
+/// The manifests of sharded runs, in the cache (`shards/<stage>-<config16>/shard-I-of-N.json`).
+pub const SHARDS_DIR: &str = "shards";
+/// The join lock file in the cache.
+pub const JOIN_LOCK: &str = "join.lock";
+
 /// Length of the hash prefixes in a part's file name.
 pub const PART_HASH_PREFIX: usize = 16;
 

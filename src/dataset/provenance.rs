@@ -112,6 +112,26 @@ pub fn sha256_path(path: &Path) -> Result<(String, u64)> {
     }
 }
 
+/// The size in bytes of a file, or of a directory's regular files (recursively), as
+/// [`sha256_path`] counts it but without reading the contents (sharding by size).
+pub fn size_of_path(path: &Path) -> Result<u64> {
+    let meta = std::fs::metadata(path).map_err(|e| DatasetError::io(path, e))?;
+    if !meta.is_dir() {
+        return Ok(meta.len());
+    }
+    let mut files = Vec::new();
+    collect_files(path, path, &mut files)?;
+    let mut total: u64 = 0;
+    for rel in files {
+        let p = path.join(&rel);
+        let len = std::fs::metadata(&p)
+            .map_err(|e| DatasetError::io(&p, e))?
+            .len();
+        total = total.saturating_add(len);
+    }
+    Ok(total)
+}
+
 fn sha256_file(path: &Path) -> Result<(String, u64)> {
     let mut f = File::open(path).map_err(|e| DatasetError::io(path, e))?;
     let mut h = Sha256::new();

@@ -12,9 +12,10 @@ use std::time::Instant;
 use super::error::panic_text;
 use super::{IngestError, IngestPlan};
 use crate::config::Pipeline;
+use crate::dataset::shards::{ShardManifest, assign_shards, plan_hash, write_manifest};
 use crate::dataset::{
     Cache, EpisodeRecord, FinalizeOptions, IngestShape, PartKey, PartSelection, Provenance,
-    PruneSummary, SourceInfo, finalize, part_exists, write_ingest_part,
+    PruneSummary, SourceInfo, finalize, part_exists, size_of_path, write_ingest_part,
 };
 use crate::sync::DropCounts;
 
@@ -59,8 +60,12 @@ pub struct BagOutcome {
 pub struct IngestOptions {
     /// Bags converted at the same time.
     pub jobs: usize,
-    /// Only inputs `i` with `i % n == index` (sorted order): `--shard index/n`.
+    /// Only the inputs of shard `index` of `n` (`--shard index/n`, balanced by size,
+    /// [`crate::dataset::shards`]); the shard then writes its manifest and does not finalize.
     pub shard: Option<(usize, usize)>,
+    /// Inputs are recorded (provenance, episode order, shard plan) by their path relative to
+    /// this folder, so that every machine names them alike; `None`: as given.
+    pub input_root: Option<PathBuf>,
     /// The output's cache directory (parts, finalize's scratch); `None`: `OUT.cache` beside it.
     pub cache_dir: Option<PathBuf>,
     /// After finalizing, drop the cached parts that are not of these bags under this config
@@ -156,6 +161,37 @@ pub fn discover_inputs(inputs: &[PathBuf]) -> Result<Vec<PathBuf>, IngestError> 
     Ok(out)
 }
 
+/// The name an input is recorded under: its path relative to `root` (`/`-separated), or the
+/// path as given without a root.
+pub fn input_name(path: &Path, root: Option<&Path>) -> Result<String, IngestError> {
+    let Some(root) = root else {
+        return Ok(path.to_string_lossy().into_owned());
+    };
+    let abs = |p: &Path| {
+        std::path::absolute(p).map_err(|source| IngestError::Io {
+            path: p.to_path_buf(),
+            source,
+        })
+    };
+    let (p, r) = (abs(path)?, abs(root)?);
+    let outside = || IngestError::OutsideRoot {
+        path: path.to_path_buf(),
+        root: root.to_path_buf(),
+    };
+    let rel = p.strip_prefix(&r).map_err(|_| outside())?;
+    let parts: Vec<String> = rel
+        .components()
+        .map(|c| match c {
+            std::path::Component::Normal(s) => Ok(s.to_string_lossy().into_owned()),
+            _ => Err(outside()),
+        })
+        .collect::<Result<_, _>>()?;
+    if parts.is_empty() {
+        return Err(outside());
+    }
+    Ok(parts.join("/"))
+}
+
 /// The text the ingest config hash is computed from: the `[ingest]` section (resolved) and the
 /// canopy version, so a change in `[train]` does not invalidate converted bags. A section that
 /// cannot be written is an error: an empty text would give every such config one hash.
@@ -166,6 +202,24 @@ pub fn ingest_config_text(pipeline: &Pipeline) -> Result<String, IngestError> {
         "# canopy {} ingest\n{section}",
         env!("CARGO_PKG_VERSION")
     ))
+}
+
+/// The provenance of every ingest file under `pipeline`.
+pub fn ingest_provenance(pipeline: &Pipeline) -> Result<Provenance, IngestError> {
+    Ok(Provenance::new("ingest", ingest_config_text(pipeline)?))
+}
+
+/// Finalize's options for the ingest dataset of exactly the parts `keys`.
+pub(crate) fn finalize_options(
+    pipeline: &Pipeline,
+    prov: &Provenance,
+    keys: Vec<PartKey>,
+) -> FinalizeOptions {
+    let mut fo = FinalizeOptions::new(prov.clone(), pipeline.ingest.rate_hz);
+    fo.robot_type = Some(pipeline.ingest.robot_type.clone());
+    fo.names = shape_of(pipeline).feature_names();
+    fo.parts = PartSelection::Only(keys);
+    fo
 }
 
 fn shape_of(pipeline: &Pipeline) -> IngestShape {
@@ -186,12 +240,20 @@ struct Run<'a> {
     progress: &'a dyn IngestProgress,
 }
 
-/// Converts one bag into its part (or finds it); returns the part key on success.
-fn convert_one(path: &Path, run: &Run) -> Result<(PartKey, BagStatus), IngestError> {
-    let source = SourceInfo::from_path(path)?;
+/// One input: where it is here and the name it is recorded under ([`input_name`]).
+struct Input<'a> {
+    path: &'a Path,
+    name: String,
+}
+
+/// Converts one bag into its part (or finds it); returns its recorded source on success.
+fn convert_one(input: &Input, run: &Run) -> Result<(SourceInfo, BagStatus), IngestError> {
+    let path = input.path;
+    let mut source = SourceInfo::from_path(path)?;
+    source.path.clone_from(&input.name);
     let key = PartKey::of(&source, run.prov)?;
     if part_exists(run.cache, &key)? {
-        return Ok((key, BagStatus::Skipped));
+        return Ok((source, BagStatus::Skipped));
     }
     let ep = run
         .plan
@@ -224,7 +286,7 @@ fn convert_one(path: &Path, run: &Run) -> Result<(PartKey, BagStatus), IngestErr
         &record,
     )?;
     Ok((
-        key,
+        record.source,
         BagStatus::Converted {
             frames: record.frames.len() as u64,
             drops: ep.drops,
@@ -238,10 +300,11 @@ fn convert_one(path: &Path, run: &Run) -> Result<(PartKey, BagStatus), IngestErr
 
 /// [`convert_one`] as an outcome: an error is stored with all its causes, and a panic (a bug
 /// here or in a library) fails this bag only, naming it.
-fn outcome_of(path: &Path, run: &Run) -> (Option<PartKey>, BagOutcome) {
+fn outcome_of(input: &Input, run: &Run) -> (Option<SourceInfo>, BagOutcome) {
+    let path = input.path;
     let t = Instant::now();
     let result =
-        catch_unwind(AssertUnwindSafe(|| convert_one(path, run))).unwrap_or_else(|payload| {
+        catch_unwind(AssertUnwindSafe(|| convert_one(input, run))).unwrap_or_else(|payload| {
             Err(IngestError::Panicked {
                 path: path.to_path_buf(),
                 message: panic_text(payload.as_ref()),
@@ -270,7 +333,7 @@ pub fn run_ingest(
     let started = Instant::now();
     // What the pipeline file fixes is checked once, here, for every bag.
     let plan = IngestPlan::new(&pipeline.ingest)?;
-    let prov = Provenance::new("ingest", ingest_config_text(pipeline)?);
+    let prov = ingest_provenance(pipeline)?;
     if options.prune && options.shard.is_some() {
         return Err(IngestError::Config {
             key: "--prune".into(),
@@ -281,12 +344,37 @@ pub fn run_ingest(
     let cache = Cache::open(out, options.cache_dir.as_deref())?;
     // And the bag copies killed runs left in the temp folder (issue 12 item 2).
     crate::bag::remove_stale_temp_dirs();
-    let bags: Vec<&PathBuf> = bags
+    let mut inputs: Vec<Input> = bags
         .iter()
-        .enumerate()
-        .filter(|(i, _)| options.shard.is_none_or(|(k, n)| i % n == k))
-        .map(|(_, b)| b)
-        .collect();
+        .map(|b| {
+            Ok(Input {
+                path: b,
+                name: input_name(b, options.input_root.as_deref())?,
+            })
+        })
+        .collect::<Result<_, IngestError>>()?;
+    // Named alike everywhere, so sorted alike everywhere (the shard plan's order).
+    inputs.sort_by(|a, b| a.name.cmp(&b.name));
+    let plan_of_shards = match options.shard {
+        None => None,
+        Some((k, n)) => {
+            let sizes = inputs
+                .iter()
+                .map(|i| size_of_path(i.path))
+                .collect::<Result<Vec<u64>, _>>()?;
+            let items: Vec<(&str, u64)> = inputs
+                .iter()
+                .zip(&sizes)
+                .map(|(i, s)| (i.name.as_str(), *s))
+                .collect();
+            let shard_of = assign_shards(&items, n);
+            let plan = plan_hash(&items, n);
+            let mut mine = shard_of.iter().map(|s| *s == k);
+            inputs.retain(|_| mine.next().unwrap_or(false));
+            Some((k, n, plan))
+        }
+    };
+    let bags = inputs;
     let run = Run {
         plan: &plan,
         pipeline,
@@ -296,7 +384,7 @@ pub fn run_ingest(
     };
     let next = AtomicUsize::new(0);
     // Each worker returns its outcomes: no shared table, so nothing is lost if one stops.
-    let mut results: Vec<(usize, Option<PartKey>, BagOutcome)> = Vec::with_capacity(bags.len());
+    let mut results: Vec<(usize, Option<SourceInfo>, BagOutcome)> = Vec::with_capacity(bags.len());
     std::thread::scope(|scope| {
         let mut workers = Vec::new();
         for _ in 0..options.jobs.max(1).min(bags.len().max(1)) {
@@ -304,9 +392,9 @@ pub fn run_ingest(
                 let mut mine = Vec::new();
                 loop {
                     let i = next.fetch_add(1, Ordering::Relaxed);
-                    let Some(path) = bags.get(i) else { break };
-                    progress.bag_started(path);
-                    let (key, outcome) = outcome_of(path, &run);
+                    let Some(input) = bags.get(i) else { break };
+                    progress.bag_started(input.path);
+                    let (key, outcome) = outcome_of(input, &run);
                     progress.bag_finished(&outcome);
                     mine.push((i, key, outcome));
                 }
@@ -326,22 +414,43 @@ pub fn run_ingest(
         stopped.map_or(Ok(()), |message| Err(IngestError::Worker { message }))
     })?;
     results.sort_by_key(|r| r.0);
-    let keys: Vec<PartKey> = results.iter().filter_map(|(_, k, _)| k.clone()).collect();
+    let sources: Vec<SourceInfo> = results.iter().filter_map(|(_, s, _)| s.clone()).collect();
+    let keys: Vec<PartKey> = sources
+        .iter()
+        .map(|s| PartKey::of(s, &prov))
+        .collect::<Result<_, _>>()?;
+    let failed: Vec<String> = results
+        .iter()
+        .filter(|(_, s, _)| s.is_none())
+        .filter_map(|(i, _, _)| bags.get(*i).map(|b| b.name.clone()))
+        .collect();
     let outcomes: Vec<BagOutcome> = results.into_iter().map(|(_, _, o)| o).collect();
+    if let Some((shard, shards, plan)) = plan_of_shards {
+        // What a join finalizes from, without these bags (issue 12 item 4).
+        write_manifest(
+            &cache,
+            &ShardManifest {
+                stage: prov.stage.clone(),
+                config_hash: prov.config_hash(),
+                plan,
+                shard,
+                shards,
+                parts: sources,
+                failed,
+            },
+        )?;
+    }
     let mut drops = DropCounts::default();
     for o in &outcomes {
         if let BagStatus::Converted { drops: d, .. } = &o.status {
             drops.merge(d);
         }
     }
-    // A shard only converts; the unsharded run (or a later one) finalizes all parts.
+    // A shard only converts; a join (or an unsharded run) finalizes all parts.
     let (episodes, frames, data_files, pruned) = if keys.is_empty() || options.shard.is_some() {
         (0, 0, 0, None)
     } else {
-        let mut fo = FinalizeOptions::new(prov.clone(), pipeline.ingest.rate_hz);
-        fo.robot_type = Some(pipeline.ingest.robot_type.clone());
-        fo.names = shape_of(pipeline).feature_names();
-        fo.parts = PartSelection::Only(keys.clone());
+        let fo = finalize_options(pipeline, &prov, keys.clone());
         let s = finalize(out, &cache, &fo)?;
         let pruned = if options.prune {
             Some(cache.prune(&keys)?)

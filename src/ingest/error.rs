@@ -49,6 +49,9 @@ pub enum IngestError {
         #[source]
         source: toml::ser::Error,
     },
+    /// `--input-root`: an input outside the root has no name relative to it.
+    #[error("{path}: not inside the input root {root}: inputs are named relative to it")]
+    OutsideRoot { path: PathBuf, root: PathBuf },
     #[error("{path}: no frame survived ({detail})")]
     NoFrames { path: PathBuf, detail: String },
     #[error(transparent)]

@@ -9,6 +9,7 @@ mod batch;
 mod episode;
 mod error;
 mod frames;
+mod join;
 mod plan;
 mod roles;
 mod scan;
@@ -16,8 +17,9 @@ mod stamps;
 
 pub use batch::{
     BagOutcome, BagStatus, IngestOptions, IngestProgress, IngestSummary, NoProgress,
-    discover_inputs, ingest_config_text, run_ingest,
+    discover_inputs, ingest_config_text, ingest_provenance, input_name, run_ingest,
 };
 pub use episode::{IngestedEpisode, ingest_bag};
 pub use error::IngestError;
+pub use join::{JoinSummary, join_ingest};
 pub use plan::{ExtrinsicSource, IngestPlan};

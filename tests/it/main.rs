@@ -22,6 +22,7 @@ mod model_unet;
 mod model_vn;
 mod msg;
 mod parity;
+mod sharding;
 mod support;
 mod sync;
 mod synth;
