@@ -44,11 +44,11 @@ submit() { # NAME DEPENDENCY ARRAY COMMAND: prints the job id
 
 q() { printf '%q' "$1"; }
 last=$((SHARDS - 1))
-common_ingest="$(q "$INGEST") --pipeline $(q "$PIPELINE") -o $(q "$OUT/clouds") --input-root $(q "$INPUT_ROOT") --quiet"
+common_ingest="$(q "$INGEST") --pipeline $(q "$PIPELINE") -o $(q "$OUT/clouds") --quiet"
 common_canon="$(q "$CANON") --pipeline $(q "$PIPELINE") -o $(q "$OUT/canonical") $(q "$OUT/clouds") --quiet"
 
 # Inside the job, $SLURM_ARRAY_TASK_ID is the shard index (single quotes: expanded there).
-j1=$(submit ingest "" "0-$last" "$common_ingest --jobs 1 --shard \$SLURM_ARRAY_TASK_ID/$SHARDS")
+j1=$(submit ingest "" "0-$last" "$common_ingest --input-root $(q "$INPUT_ROOT") --jobs 1 --shard \$SLURM_ARRAY_TASK_ID/$SHARDS")
 echo "$j1"
 j2=$(submit ingest-join "$j1" "" "$common_ingest --join")
 echo "$j2"

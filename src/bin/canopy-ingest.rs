@@ -37,8 +37,8 @@ struct Args {
     #[arg(long, conflicts_with = "join")]
     shard: Option<String>,
     /// Finalize a sharded run from the cached parts and the shards' manifests alone (no bag is
-    /// read: inputs are not needed); refused while another join holds the cache's lock.
-    #[arg(long)]
+    /// read: no inputs are given); refused while another join holds the cache's lock.
+    #[arg(long, conflicts_with_all = ["inputs", "input_root"])]
     join: bool,
     /// Record inputs by their path relative to this folder (provenance, episode order, shard
     /// plan), so every machine of a cluster names them alike; default inputs: this folder.

@@ -25,8 +25,18 @@ echo "== $(slurmctld -V), $(munged -V 2>&1 | head -1)"
 
 W="$(mktemp -d /tmp/canopy-slurm.XXXXXX)"
 started=()
+# Running: the process exists and is not a zombie.
+running() { [ -r "/proc/$1/stat" ] && ! grep -q '^[0-9]* ([^)]*) Z' "/proc/$1/stat"; }
 cleanup() {
   for p in "${started[@]}"; do kill "$p" 2>/dev/null || true; done
+  # slurmctld takes a few seconds to save its state and exit: wait (at most 20 s).
+  for _ in $(seq 40); do
+    alive=0
+    for p in "${started[@]}"; do running "$p" && alive=1; done
+    [ "$alive" = 0 ] && return
+    sleep 0.5
+  done
+  echo "run_local_slurm: daemons ${started[*]} still running" >&2
 }
 trap cleanup EXIT
 
