@@ -16,7 +16,7 @@
 #   CANOPY_BIN  folder of canopy-ingest and canopy-canon (default: found on PATH)
 #   LOGS        job logs (default OUT/logs)
 #   SBATCH_ARGS extra sbatch arguments for every job (partition, account, time...)
-#   WAIT=1      block until the last job ends; exit with its status
+#   WAIT=1      block until the last job ends; exit 0 only if it COMPLETED
 #
 # Prints the four job ids, one per line.
 set -euo pipefail
@@ -57,3 +57,11 @@ echo "$j3"
 # With WAIT=1 this sbatch blocks until the job ends and exits with its status.
 j4=$(submit canon-join "$j3" "" "$common_canon --join")
 echo "$j4"
+if [ "${WAIT:-0}" = 1 ]; then
+  # sbatch --wait returns 0 for a job cancelled while pending (a failed step upstream): ask.
+  state="$(scontrol show job "$j4" -o | grep -o 'JobState=[A-Z_]*' | cut -d= -f2)"
+  if [ "$state" != COMPLETED ]; then
+    echo "slurm-array: the chain did not complete: the canon join (job $j4) is $state" >&2
+    exit 1
+  fi
+fi

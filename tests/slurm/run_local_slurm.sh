@@ -115,6 +115,21 @@ for ds in clouds canonical; do
     fi
   done
 done
+# A failed shard stops the chain: a truncated bag fails its ingest task, and every later job is
+# cancelled (`afterok` + --kill-on-invalid-dep), so no dataset appears and the wait fails.
+bad="$W/bad-bags"
+mkdir -p "$bad"
+cp "$repo/data_samples/bags/episode_001.mcap" "$bad/"
+head -c 4096 "$repo/data_samples/bags/episode_003.mcap" >"$bad/truncated.mcap"
+t3=$(date +%s)
+if PIPELINE="$repo/pipelines/sample.toml" INPUT_ROOT="$bad" OUT="$W/bad-run" SHARDS=2 \
+  CANOPY_BIN="$CANOPY_BIN" WAIT=1 "$repo/pipelines/slurm-array.sh" >/dev/null 2>&1; then
+  echo "== failed shard: the chain went on (WRONG)"; status=1
+elif [ -e "$W/bad-run/clouds/meta/info.json" ] || [ -e "$W/bad-run/canonical/meta/info.json" ]; then
+  echo "== failed shard: a dataset was written (WRONG)"; status=1
+else
+  echo "== failed shard: chain stopped after $(( $(date +%s) - t3 )) s, no dataset written; $(grep -h FAILED "$W"/bad-run/logs/* | head -1 | cut -c1-160)"
+fi
 echo "== total $(( $(date +%s) - t0 )) s"
 [ "$status" = 0 ] && echo "== PASS: the Slurm chain ($SHARDS + 1 + $SHARDS + 1 jobs) equals the single-machine run"
 [ "$status" = 0 ] && rm -rf "$W"
