@@ -5,7 +5,6 @@
 //! gives an uninterrupted run's `data/` and `meta/` byte for byte and leaves no temporary file
 //! behind (the killed process's are removed by pid).
 
-use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::process::{Command, ExitStatus, Stdio};
 use std::time::{Duration, Instant};
@@ -14,46 +13,10 @@ use canopy::dataset::fault::{FAULT_ENV, FAULT_EXIT_CODE, POINTS};
 use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
-use crate::support::{repo, temp_dir};
+use crate::support::{Tree, copy_dir, repo, temp_dir, tree};
 
 /// Random kills per stage.
 const KILLS: usize = 20;
-
-/// Relative path -> bytes of every file under `data/` and `meta/` of a dataset.
-type Tree = BTreeMap<PathBuf, Vec<u8>>;
-
-fn tree(out: &Path) -> Tree {
-    let mut t = Tree::new();
-    let mut stack: Vec<PathBuf> = ["data", "meta"].iter().map(|d| out.join(d)).collect();
-    while let Some(dir) = stack.pop() {
-        let Ok(rd) = std::fs::read_dir(&dir) else {
-            continue;
-        };
-        for e in rd {
-            let p = e.unwrap().path();
-            if p.is_dir() {
-                stack.push(p);
-            } else {
-                let rel = p.strip_prefix(out).unwrap().to_path_buf();
-                t.insert(rel, std::fs::read(&p).unwrap());
-            }
-        }
-    }
-    t
-}
-
-fn copy_dir(from: &Path, to: &Path) {
-    std::fs::create_dir_all(to).unwrap();
-    for e in std::fs::read_dir(from).unwrap() {
-        let e = e.unwrap();
-        let target = to.join(e.file_name());
-        if e.file_type().unwrap().is_dir() {
-            copy_dir(&e.path(), &target);
-        } else {
-            std::fs::copy(e.path(), &target).unwrap();
-        }
-    }
-}
 
 /// Every file whose name ends in `.tmp` or that is a leftover scratch folder, under `dir`.
 fn leftovers(dir: &Path) -> Vec<PathBuf> {

@@ -4,7 +4,6 @@
 //! "machine"), then the join (with the bags moved away), give the single-machine run's `data/`
 //! and `meta/` byte for byte; the same for canon.
 
-use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
 use canopy::canon::stage::{CanonMode, CanonOptions, canonicalize_dataset};
@@ -13,43 +12,11 @@ use canopy::dataset::Cache;
 use canopy::dataset::lock::lock_join;
 use canopy::dataset::shards::{manifest_dir, read_complete_run};
 use canopy::ingest::{
-    IngestOptions, NoProgress, discover_inputs, ingest_provenance, join_ingest, run_ingest,
+    IngestOptions, NoProgress, discover_inputs, ingest_provenance, input_name, join_ingest,
+    run_ingest,
 };
 
-use crate::support::{repo, temp_dir};
-
-type Tree = BTreeMap<PathBuf, Vec<u8>>;
-
-/// Relative path -> bytes of every file under `data/` and `meta/`.
-fn tree(out: &Path) -> Tree {
-    let mut t = Tree::new();
-    let mut stack: Vec<PathBuf> = ["data", "meta"].iter().map(|d| out.join(d)).collect();
-    while let Some(dir) = stack.pop() {
-        for e in std::fs::read_dir(&dir).unwrap() {
-            let p = e.unwrap().path();
-            if p.is_dir() {
-                stack.push(p);
-            } else {
-                let rel = p.strip_prefix(out).unwrap().to_path_buf();
-                t.insert(rel, std::fs::read(&p).unwrap());
-            }
-        }
-    }
-    t
-}
-
-fn copy_dir(from: &Path, to: &Path) {
-    std::fs::create_dir_all(to).unwrap();
-    for e in std::fs::read_dir(from).unwrap() {
-        let e = e.unwrap();
-        let target = to.join(e.file_name());
-        if e.file_type().unwrap().is_dir() {
-            copy_dir(&e.path(), &target);
-        } else {
-            std::fs::copy(e.path(), &target).unwrap();
-        }
-    }
-}
+use crate::support::{copy_dir, repo, temp_dir, tree};
 
 fn pipeline() -> Pipeline {
     Pipeline::load(&repo("pipelines/sample.toml")).unwrap()
@@ -246,4 +213,24 @@ fn canon_shards_then_join_equal_one_unsharded_run() {
         .unwrap_err()
         .to_string();
     assert!(err.contains("part missing"), "{err}");
+}
+
+#[test]
+fn inputs_are_named_relative_to_the_root_or_refused() {
+    let root = Path::new("/data/bags");
+    let name = |p: &str| input_name(Path::new(p), Some(root)).map_err(|e| e.to_string());
+    assert_eq!(
+        name("/data/bags/lab1/episode_000").unwrap(),
+        "lab1/episode_000"
+    );
+    assert_eq!(name("/data/bags/./x.mcap").unwrap(), "x.mcap");
+    for outside in ["/data/other/x.mcap", "/data/bags", "/data/bags/../x.mcap"] {
+        let err = name(outside).unwrap_err();
+        assert!(
+            err.contains(outside) && err.contains("not inside the input root /data/bags"),
+            "{err}"
+        );
+    }
+    // Without a root: as given.
+    assert_eq!(input_name(Path::new("a/b.mcap"), None).unwrap(), "a/b.mcap");
 }

@@ -15,6 +15,43 @@ pub fn temp_dir(area: &str, name: &str) -> PathBuf {
     d
 }
 
+/// Relative path -> bytes of every file under `data/` and `meta/` of a dataset.
+pub type Tree = std::collections::BTreeMap<PathBuf, Vec<u8>>;
+
+pub fn tree(out: &Path) -> Tree {
+    let mut t = Tree::new();
+    let mut stack: Vec<PathBuf> = ["data", "meta"].iter().map(|d| out.join(d)).collect();
+    while let Some(dir) = stack.pop() {
+        let Ok(rd) = std::fs::read_dir(&dir) else {
+            continue;
+        };
+        for e in rd {
+            let p = e.unwrap().path();
+            if p.is_dir() {
+                stack.push(p);
+            } else {
+                let rel = p.strip_prefix(out).unwrap().to_path_buf();
+                t.insert(rel, std::fs::read(&p).unwrap());
+            }
+        }
+    }
+    t
+}
+
+/// Copies the folder `from` (recursively) to `to`.
+pub fn copy_dir(from: &Path, to: &Path) {
+    std::fs::create_dir_all(to).unwrap();
+    for e in std::fs::read_dir(from).unwrap() {
+        let e = e.unwrap();
+        let target = to.join(e.file_name());
+        if e.file_type().unwrap().is_dir() {
+            copy_dir(&e.path(), &target);
+        } else {
+            std::fs::copy(e.path(), &target).unwrap();
+        }
+    }
+}
+
 /// Runs the ingest stage on `inputs` (bags or folders) into `out`; every bag must convert.
 pub fn ingest(
     inputs: &[PathBuf],
