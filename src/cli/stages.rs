@@ -85,6 +85,7 @@ pub fn run_stage(stage: Stage, pipeline: &Pipeline, quiet: bool) -> Result<Outco
                 prune: false,
                 jobs: default_jobs(),
                 shard: None,
+                input_root: None,
                 quiet,
             };
             let summary = super::ingest::run(&args)?;
@@ -101,6 +102,7 @@ pub fn run_stage(stage: Stage, pipeline: &Pipeline, quiet: bool) -> Result<Outco
                 out: Stage::Canon.dir(pipeline),
                 cache_dir: Stage::Canon.cache_dir(pipeline),
                 prune: false,
+                mode: crate::canon::stage::CanonMode::All,
                 quiet,
             };
             let summary = super::canon::run(&args)?;
