@@ -19,8 +19,8 @@ use canopy::synth::set::{Container, SetFormat, SetOptions, write_set};
 fn main() {
     let root = Path::new(env!("CARGO_MANIFEST_DIR"));
     let tmp = std::env::temp_dir().join(format!("canopy-bench-ingest-{}", std::process::id()));
-    let mut pipeline =
-        Pipeline::load(&root.join("pipelines/sample.toml")).expect("sample pipeline");
+    let pipeline_path = root.join("pipelines/sample.toml");
+    let mut pipeline = Pipeline::load(&pipeline_path).expect("sample pipeline");
     pipeline.ingest.color_topic = None;
     let python = std::env::var("CANOPY_BENCH_PYTHON").ok();
     println!("| size | frames | canopy frames/s | python peer frames/s | ratio |");
@@ -54,16 +54,14 @@ fn main() {
         }
         let ours = frames as f64 / best;
         let peer = python.as_ref().map(|py| {
-            let fmt = |v: [f64; 3]| format!("{},{},{}", v[0], v[1], v[2]);
             let mut best = f64::INFINITY;
             let mut n = 0.0;
             for _ in 0..2 {
                 let out = Command::new(py)
                     .arg(root.join("tests/python/ingest_peer.py"))
                     .arg(&bag)
-                    .arg(pipeline.ingest.n_points.to_string())
-                    .arg(fmt(pipeline.ingest.crop_min))
-                    .arg(fmt(pipeline.ingest.crop_max))
+                    // The peer reads n_points, depth range and crop from the same file.
+                    .arg(&pipeline_path)
                     .output()
                     .expect("python peer");
                 assert!(
