@@ -2,8 +2,8 @@
 # The one ingest benchmark command (issue 13 item 1): makes its bags, runs canopy-ingest and the
 # Python reference (rosbags + numpy + Open3D) on them as whole processes, and writes BENCHMARKS.md.
 #
-#   benches/ingest_e2e.sh            # quiet machine: 160-frame bags, 5 repetitions (~30-40 min)
-#   benches/ingest_e2e.sh --quick    # smoke run: small bags, 1 repetition
+#   benches/ingest_e2e.sh            # quiet machine: 160-frame bags, 5 repetitions (~45 min, 3 GB in $TMPDIR)
+#   benches/ingest_e2e.sh --quick    # smoke run: 12-frame bags, 1 repetition (~4 min)
 #
 # Extra arguments go to benches/ingest_e2e.py (--reps N, --out FILE). The reference's venv is
 # cached in CANOPY_BENCH_VENV (default ~/.cache/canopy-bench-venv), versions pinned in
