@@ -54,7 +54,7 @@ struct Args {
     /// Where the policy runs: `cpu` (default), or `cuda[:N]` / `wgpu` in a build with the
     /// `cuda` / `wgpu` feature.
     #[arg(long, default_value = "cpu")]
-    device: String,
+    device: DeviceChoice,
     /// No progress bar.
     #[arg(long, short)]
     quiet: bool,
@@ -110,7 +110,7 @@ fn real_main() -> anyhow::Result<()> {
             transform,
         },
         out: out.clone(),
-        device: args.device.parse::<DeviceChoice>()?,
+        device: args.device,
         quiet: args.quiet,
     })?;
     print!("{}", report(&result, &out));

@@ -39,7 +39,7 @@ struct Args {
     /// Where the networks run: `cpu` (default), or `cuda[:N]` / `wgpu` in a build with the
     /// `cuda` / `wgpu` feature.
     #[arg(long, default_value = "cpu")]
-    device: String,
+    device: DeviceChoice,
     /// No progress bar.
     #[arg(long, short)]
     quiet: bool,
@@ -57,7 +57,7 @@ fn main() -> ExitCode {
 
 fn real_main() -> anyhow::Result<()> {
     let args = Args::parse();
-    let device: DeviceChoice = args.device.parse()?;
+    let device = args.device;
     if let Some(run) = &args.resume {
         let info = canopy::train::run_info::RunInfo::load(run)?;
         let summary = cli::train::run(&cli::train::TrainArgs {
