@@ -2,7 +2,7 @@
 //! topic, key and message index, never silent defaults: sample bags and datasets are modified
 //! in a temporary folder the way real recordings go wrong.
 
-use crate::support::{repo, temp_dir};
+use crate::support::{copy_dir, repo, temp_dir};
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
@@ -1087,7 +1087,7 @@ fn a_clouds_dataset_with_a_missing_or_damaged_part_is_an_error_naming_it() {
     ];
     for (name, rel, damage, must_fail) in damages {
         let input = dir.join(name);
-        copy_tree(&clouds, &input);
+        copy_dir(&clouds, &input);
         let file = input.join(rel);
         damage(&file);
         let out = dir.join(format!("{name}-out"));
@@ -1135,19 +1135,6 @@ fn flip_64(f: &Path, at: fn(usize) -> usize) {
         *x ^= 0xa5;
     }
     std::fs::write(f, b).unwrap();
-}
-
-fn copy_tree(from: &Path, to: &Path) {
-    std::fs::create_dir_all(to).unwrap();
-    for e in std::fs::read_dir(from).unwrap() {
-        let e = e.unwrap();
-        let target = to.join(e.file_name());
-        if e.file_type().unwrap().is_dir() {
-            copy_tree(&e.path(), &target);
-        } else {
-            std::fs::copy(e.path(), &target).unwrap();
-        }
-    }
 }
 
 /// A damaged input episode costs only that episode in canon: the other inputs' parts are

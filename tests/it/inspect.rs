@@ -3,7 +3,7 @@
 //! bad episodes / frames are errors naming them, the PNG decodes to the drawn image, and the
 //! summary of datasets built from the sample bags has their counts, stats and flags.
 
-use crate::support::{repo, temp_dir};
+use crate::support::{copy_dir, repo, temp_dir};
 use std::path::{Path, PathBuf};
 use std::sync::{Arc, OnceLock};
 
@@ -656,19 +656,6 @@ fn binary_draws_and_refuses() {
     assert_eq!(r.status.code(), Some(1));
     assert!(String::from_utf8_lossy(&r.stderr).contains("needs a dataset"));
     std::fs::remove_dir_all(&dir).unwrap();
-}
-
-fn copy_dir(from: &Path, to: &Path) {
-    std::fs::create_dir_all(to).unwrap();
-    for e in std::fs::read_dir(from).unwrap() {
-        let e = e.unwrap();
-        let target = to.join(e.file_name());
-        if e.file_type().unwrap().is_dir() {
-            copy_dir(&e.path(), &target);
-        } else {
-            std::fs::copy(e.path(), &target).unwrap();
-        }
-    }
 }
 
 /// Values per last-axis dimension in one frame: the product of the other axes.

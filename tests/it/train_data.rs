@@ -2,7 +2,7 @@
 //! the split, windows (padding, mask, gap cut), the re-expression of rows in T_t, the
 //! normalizer and the batches, on the sample bags ingested and canonicalized.
 
-use crate::support::{canonicalize, ingest, repo, temp_dir};
+use crate::support::{canonicalize, copy_dir, ingest, repo, temp_dir};
 use std::path::{Path, PathBuf};
 use std::sync::{Arc, OnceLock};
 
@@ -532,20 +532,6 @@ fn batches_are_a_function_of_seed_and_step() {
     let e = bad.next().unwrap().unwrap_err().to_string();
     assert!(e.contains("q = 11") && e.contains("store 10"), "{e}");
     assert!(bad.next().is_none());
-}
-
-/// A copy of a dataset directory.
-fn copy_dir(from: &Path, to: &Path) {
-    std::fs::create_dir_all(to).unwrap();
-    for e in std::fs::read_dir(from).unwrap() {
-        let e = e.unwrap();
-        let t = to.join(e.file_name());
-        if e.file_type().unwrap().is_dir() {
-            copy_dir(&e.path(), &t);
-        } else {
-            std::fs::copy(e.path(), &t).unwrap();
-        }
-    }
 }
 
 fn refusal(paths: &[PathBuf]) -> String {
