@@ -9,15 +9,21 @@
 #   pipelines/compare.sh [PIPELINE]          # default pipelines/compare.toml
 #   SEEN=60 NOVEL=20 STEPS=1000 pipelines/compare.sh   # the defaults; STEPS overrides [train] steps
 #
-# Binaries come from $CARGO_TARGET_DIR/release (built here with `cargo build --release --bins`).
+# Binaries come from $CARGO_TARGET_DIR/release (built here with `cargo build --release --bins`),
+# or from CANOPY_BIN when set (prebuilt binaries: nothing is built, so a long comparison does not
+# pick up binaries a later build replaces).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 PIPELINE="${1:-pipelines/compare.toml}"
 SEEN="${SEEN:-60}"
 NOVEL="${NOVEL:-20}"
 TARGET="${CARGO_TARGET_DIR:-target}"
-cargo build --release --bins --quiet
-BIN="$TARGET/release"
+if [ -n "${CANOPY_BIN:-}" ]; then
+  BIN="$CANOPY_BIN"
+else
+  cargo build --release --bins --quiet
+  BIN="$TARGET/release"
+fi
 OUT="$(sed -n 's/^output_dir *= *"\(.*\)"/\1/p' "$PIPELINE")"
 start=$(date +%s)
 mkdir -p "$OUT/pipelines"
