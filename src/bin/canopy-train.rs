@@ -1,5 +1,6 @@
-//! `canopy-train --pipeline P.toml -o RUN [DATASET...]`, `--resume RUN`, `--summary`: the
-//! Canonical Policy trained from canonical datasets (ARCHITECTURE.md "Trainer").
+//! `canopy-train --pipeline P.toml -o RUN [DATASET...]`, `--resume RUN`, `--summary`,
+//! `--export-vn RUN [-o FILE]`: the Canonical Policy trained from canonical datasets
+//! (ARCHITECTURE.md "Trainer").
 
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -20,7 +21,8 @@ struct Args {
     /// The pipeline file ([train] section; [ingest] control for --summary).
     #[arg(long, short)]
     pipeline: Option<PathBuf>,
-    /// The run directory to create (default: <run.output_dir>/train).
+    /// The run directory to create (default: <run.output_dir>/train); with --export-vn, the
+    /// file to write.
     #[arg(long, short)]
     out: Option<PathBuf>,
     /// Canonical datasets made by canopy-canon (default: <run.output_dir>/canonical). Globs are
@@ -33,6 +35,10 @@ struct Args {
     /// [train] steps.
     #[arg(long)]
     minutes: Option<f64>,
+    /// Write the learned VN of this run's best checkpoint for `[canon] vn_checkpoint` (to -o,
+    /// default RUN/vn.bpk) and print its SO(3) equivariance on the run's clouds.
+    #[arg(long, value_name = "RUN", conflicts_with_all = ["resume", "pipeline", "summary"])]
+    export_vn: Option<PathBuf>,
     /// Print the parameter count per module of the pipeline's model and exit.
     #[arg(long)]
     summary: bool,
@@ -58,6 +64,12 @@ fn main() -> ExitCode {
 fn real_main() -> anyhow::Result<()> {
     let args = Args::parse();
     let device = args.device;
+    if let Some(run) = &args.export_vn {
+        let file = args.out.clone().unwrap_or_else(|| run.join("vn.bpk"));
+        let export = cli::train::export_vn(run, &file)?;
+        print!("{}", cli::train::export_report(&export));
+        return Ok(());
+    }
     if let Some(run) = &args.resume {
         let info = canopy::train::run_info::RunInfo::load(run)?;
         let summary = cli::train::run(&cli::train::TrainArgs {

@@ -1,10 +1,19 @@
-//! `canopy-train` / the train step of `canopy run`: a bar with loss and steps/s, the summary.
+//! `canopy-train` / the train step of `canopy run`: a bar with loss and steps/s, the summary;
+//! `--export-vn`.
 
 use std::path::{Path, PathBuf};
 
 use super::CliError;
+use crate::canon::vn::check::{Equivariance, so3_equivariance};
+use crate::canon::vn::{Precision, VnFrameEstimator};
 use crate::config::TrainConfig;
+use crate::dataset::Dataset;
+use crate::model::VnEstimatorConfig;
+use crate::policy::Policy;
+use crate::train::checkpoint::Which;
 use crate::train::run::{TrainEvent, TrainOptions, TrainSummary, train};
+use crate::train::run_info::RunInfo;
+use crate::train::seeds::{TAG_VN_CHECK, stream};
 
 pub struct TrainArgs {
     pub train: TrainConfig,
@@ -108,4 +117,96 @@ pub fn group_thousands(n: usize) -> String {
         out.push(ch);
     }
     out
+}
+
+/// Clouds `--export-vn` checks the exported VN on, spread over the run's episodes.
+pub const VN_CHECK_CLOUDS: usize = 256;
+/// Random rigid motions per checked cloud.
+pub const VN_CHECK_MOTIONS: usize = 4;
+
+/// What `--export-vn` wrote and measured.
+pub struct VnExport {
+    pub file: PathBuf,
+    pub checkpoint: PathBuf,
+    pub config: VnEstimatorConfig,
+    pub clouds: usize,
+    pub equivariance: Equivariance,
+}
+
+/// `canopy-train --export-vn RUN -o FILE`: the learned VN of the run's best checkpoint written
+/// for `[canon] vn_checkpoint` (`Policy::export_vn`), loaded back the way `canopy-canon` loads
+/// it (f64 pass) and checked for SO(3) equivariance on the run's own f32 clouds
+/// ([`VN_CHECK_CLOUDS`] of them, [`VN_CHECK_MOTIONS`] motions each, seed 0).
+pub fn export_vn(run: &Path, file: &Path) -> Result<VnExport, CliError> {
+    let policy = Policy::load(run, Which::Best)?;
+    policy.export_vn(file)?;
+    let info = policy.info();
+    let config = VnEstimatorConfig {
+        hidden: info.train.vn_hidden,
+        layers: info.train.vn_layers,
+        k: info.train.encoder_knn,
+    };
+    let est = VnFrameEstimator::from_file(config, file, Precision::F64)?;
+    let clouds = run_clouds(info, VN_CHECK_CLOUDS)?;
+    let mut rng = stream(0, TAG_VN_CHECK, 0);
+    let equivariance = so3_equivariance(&est, &clouds, VN_CHECK_MOTIONS, &mut rng)
+        .map_err(|e| CliError::Usage(format!("{}: {e}", file.display())))?;
+    Ok(VnExport {
+        file: file.to_path_buf(),
+        checkpoint: policy.checkpoint().to_path_buf(),
+        config,
+        clouds: clouds.len(),
+        equivariance,
+    })
+}
+
+/// About `count` raw clouds (`observation.points`) of the run's datasets, every episode's
+/// frames taken at one stride.
+fn run_clouds(info: &RunInfo, count: usize) -> Result<Vec<Vec<[f32; 3]>>, CliError> {
+    let datasets = info
+        .datasets
+        .iter()
+        .map(|d| Dataset::open(&d.path))
+        .collect::<Result<Vec<_>, _>>()?;
+    let frames: usize = datasets
+        .iter()
+        .flat_map(|d| d.episodes())
+        .map(|e| e.length as usize)
+        .sum();
+    let stride = frames.div_ceil(count.max(1)).max(1);
+    let mut clouds = Vec::new();
+    for d in &datasets {
+        for episode in 0..d.episodes().len() {
+            let record = d.read_ingest_episode(episode)?;
+            clouds.extend(record.frames.into_iter().step_by(stride).map(|f| f.points));
+        }
+    }
+    Ok(clouds)
+}
+
+/// The export's lines as printed (ends in `\n`): the file, the `[canon]` keys that load it,
+/// the equivariance figures.
+pub fn export_report(e: &VnExport) -> String {
+    let q = &e.equivariance;
+    format!(
+        "export-vn: {} -> {}\n\
+         export-vn: load it with [canon] estimator = \"vn\", vn_checkpoint = \"{}\", knn = {} \
+         and [train] vn_hidden = {}, vn_layers = {}\n\
+         export-vn: SO(3) equivariance on {} f32 clouds of the run x {} motions ({} checked, {} \
+         flagged): max |R(Qx+b) - Q R(x)| median {:.1e}, p90 {:.1e}, p99 {:.1e}, max {:.1e}\n",
+        e.checkpoint.display(),
+        e.file.display(),
+        e.file.display(),
+        e.config.k,
+        e.config.hidden,
+        e.config.layers,
+        e.clouds,
+        VN_CHECK_MOTIONS,
+        q.checked,
+        q.flagged,
+        q.median,
+        q.p90,
+        q.p99,
+        q.max,
+    )
 }

@@ -17,6 +17,8 @@ pub const TAG_SAMPLE: u64 = 0x534d_504c; // "SMPL"
 pub const TAG_EVAL_NOISE: u64 = 0x4556_4e53; // "EVNS"
 /// `canopy-eval --transform`: the rigid motion of (dataset, episode, repeat).
 pub const TAG_EVAL_TRANSFORM: u64 = 0x4556_5446; // "EVTF"
+/// `canopy-train --export-vn`: the rigid motions of the exported VN's equivariance check.
+pub const TAG_VN_CHECK: u64 = 0x564e_4348; // "VNCH"
 
 /// SplitMix64's finalizer: a bijection of u64 that spreads nearby inputs far apart.
 fn splitmix(mut z: u64) -> u64 {

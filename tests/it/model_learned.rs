@@ -13,6 +13,7 @@ use canopy::action::{ActionKind, STATE_DIM};
 use canopy::canon::CanonicalFrame;
 use canopy::canon::FrameEstimator;
 use canopy::canon::canonicalize::{canonical_action, canonical_state};
+use canopy::canon::vn::check::so3_equivariance;
 use canopy::canon::vn::{Precision, VnFrameEstimator};
 use canopy::config::{Pipeline, TrainConfig};
 use canopy::geometry::sample::{
@@ -702,8 +703,8 @@ fn the_exported_vn_gives_the_canon_stage_the_same_frames() {
     let vn = model.vn.as_ref().unwrap();
     let (r, _) = learned_frame(vn, cloud, nbrs, false).unwrap();
     let r = read_f32(r).unwrap();
-    let (mut same, mut same32, mut same64, mut flagged) = (0f64, 0f64, 0f64, 0usize);
-    let mut errs = Vec::new();
+    let (mut same, mut same32, mut same64) = (0f64, 0f64, 0f64);
+    let mut clouds = Vec::new();
     let mut rng = ChaCha8Rng::seed_from_u64(99);
     for (w, &i) in picks.iter().enumerate() {
         let e = &s.data.episodes[s.windows[i].episode];
@@ -734,48 +735,23 @@ fn the_exported_vn_gives_the_canon_stage_the_same_frames() {
             .zip(&r64)
             .fold(0f64, |m, (a, b)| m.max((a - b).abs()));
         same64 = same64.max(d64);
-        if f.flags != 0 {
-            flagged += 1;
-            continue;
-        }
-        for _ in 0..4 {
-            let g = random_se3(&mut rng, 1.0);
-            let moved: Vec<[f32; 3]> = move_points(&f64s(pts.as_flattened()), &g)
-                .chunks_exact(3)
-                .map(|p| [p[0] as f32, p[1] as f32, p[2] as f32])
-                .collect();
-            let fm = est.estimate_one(&moved).unwrap();
-            if fm.flags != 0 {
-                flagged += 1;
-                continue;
-            }
-            let want = mat3_mul(&g.rotation, &f.rotation);
-            let d = fm
-                .rotation
-                .as_flattened()
-                .iter()
-                .zip(want.as_flattened())
-                .fold(0f64, |m, (a, b)| m.max((a - b).abs()));
-            errs.push(d);
-        }
+        clouds.push(pts);
     }
-    errs.sort_by(f64::total_cmp);
-    let p99 = errs[(errs.len() * 99 / 100).min(errs.len() - 1)];
-    let p50 = errs[errs.len() / 2];
+    let q = so3_equivariance(&est, &clouds, 4, &mut rng).unwrap();
     println!(
         "exported VN: frames of the network's f32 pass vs canon's f32 pass {same:.2e}, vs its \
          f64 pass {same32:.2e}; the loaded f64 network in the graph vs canon f64 {same64:.2e}; \
-         equivariance (f64 pass) over {} moved clouds ({flagged} flagged skipped): \
-         median {p50:.2e}, p99 {p99:.2e}, max {:.2e}",
-        errs.len(),
-        errs[errs.len() - 1]
+         equivariance (f64 pass) over {} moved clouds ({} flagged skipped): \
+         median {:.2e}, p99 {:.2e}, max {:.2e}",
+        q.checked, q.flagged, q.median, q.p99, q.max
     );
     // Measured: 8.6e-4 and 1.1e-3 (f32 passes of a seeded VN, see the invariance test),
-    // 1e-12-level in f64; equivariance median 7.2e-6, p99 5.8e-5 (issue goal 1e-5 at p99: the
-    // seeded, untrained VN's conditioning and the f32 clouds limit it).
+    // 1e-12-level in f64; equivariance median 6.1e-6, p99 5.6e-5 (issue goal 1e-5 at p99: the
+    // seeded, untrained VN's conditioning and the f32 clouds limit it; a trained one does
+    // better, `train_loop::a_learned_rotation_run_trains_resumes_and_predicts`).
     assert!(same < 3e-3 && same32 < 3e-3, "{same:e} {same32:e}");
     assert!(same64 < 1e-9, "{same64:e}");
-    assert!(p50 <= 2e-5 && p99 <= 2e-4, "{p50:e} {p99:e}");
+    assert!(q.median <= 2e-5 && q.p99 <= 2e-4, "{q:?}");
 }
 
 /// Relative control (one sample bag ingested with `control = "relative"`): the isotropic scales

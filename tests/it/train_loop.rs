@@ -369,15 +369,22 @@ fn a_learned_rotation_run_trains_resumes_and_predicts() {
     eprintln!("learned: worst position change under a rigid motion {worst:e} m");
     assert!(worst <= 4e-5, "{worst}");
 
-    // The trained VN, exported, is what canopy-canon loads as `[canon] vn_checkpoint`.
+    // The trained VN, exported (`canopy-train --export-vn`), is what canopy-canon loads as
+    // `[canon] vn_checkpoint`; the export measures its equivariance on the run's f32 clouds.
     let file = root.join("vn.bpk");
-    policy.export_vn(&file).unwrap();
-    let cfg = canopy::model::VnEstimatorConfig {
-        hidden: 8,
-        layers: 1,
-        k: 10,
-    };
-    let est = VnFrameEstimator::from_file(cfg, &file, Precision::F64).unwrap();
+    let export = canopy::cli::train::export_vn(&whole, &file).unwrap();
+    print!("{}", canopy::cli::train::export_report(&export));
+    let q = &export.equivariance;
+    assert_eq!(
+        q.checked + q.flagged,
+        export.clouds * canopy::cli::train::VN_CHECK_MOTIONS
+    );
+    // Every frame of the sample's 122-frame dataset (fewer than VN_CHECK_CLOUDS).
+    assert_eq!(export.clouds, 122);
+    assert!(q.checked >= 3 * export.clouds, "{q:?}");
+    // Measured (8 steps, hidden 8): median 9.6e-7, p99 1.6e-5, max 3.1e-5, 65 of 488 flagged.
+    assert!(q.median <= 2e-6 && q.p99 <= 3e-5 && q.max <= 1e-4, "{q:?}");
+    let est = VnFrameEstimator::from_file(export.config, &file, Precision::F64).unwrap();
     let frame = est.estimate_one(&obs[1].points).unwrap();
     assert!(canopy::geometry::is_rotation(&frame.rotation, 1e-9));
     std::fs::remove_dir_all(&root).unwrap();

@@ -16,6 +16,7 @@
 //! The network itself (tensors in, tensors out) is `model::vn_net`; this module is what the
 //! canon stage needs around it: clouds, kNN, frames and flags.
 
+pub mod check;
 pub mod frame;
 
 use std::path::Path;
