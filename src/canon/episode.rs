@@ -114,17 +114,29 @@ pub fn canonicalize_episode(
     input: &EpisodeInput<'_>,
     opts: &EpisodeOptions,
 ) -> Result<EpisodeOutput, CanonError> {
+    canonicalize_rows(estimator, input, opts, 0)
+}
+
+/// The canon outputs of rows `first_row..` of an episode (`input` holds just those rows: the
+/// stage feeds an episode a row group at a time, issue 12 item 5); errors name rows by their
+/// index in the episode. Every row's outputs depend on that row alone.
+pub fn canonicalize_rows(
+    estimator: &dyn FrameEstimator,
+    input: &EpisodeInput<'_>,
+    opts: &EpisodeOptions,
+    first_row: usize,
+) -> Result<EpisodeOutput, CanonError> {
     let rows = input.rows()?;
     let threads = opts.threads.clamp(1, rows.max(1));
     if threads == 1 {
-        return rows_range(estimator, input, opts, 0, rows);
+        return rows_range(estimator, input, opts, first_row, 0, rows);
     }
     let per = rows.div_ceil(threads);
     let results: Vec<Result<EpisodeOutput, CanonError>> = std::thread::scope(|s| {
         let handles: Vec<_> = (0..threads)
             .map(|t| {
                 let (lo, hi) = ((t * per).min(rows), ((t + 1) * per).min(rows));
-                s.spawn(move || rows_range(estimator, input, opts, lo, hi))
+                s.spawn(move || rows_range(estimator, input, opts, first_row, lo, hi))
             })
             .collect();
         handles
@@ -150,6 +162,7 @@ fn rows_range(
     estimator: &dyn FrameEstimator,
     input: &EpisodeInput<'_>,
     opts: &EpisodeOptions,
+    first_row: usize,
     lo: usize,
     hi: usize,
 ) -> Result<EpisodeOutput, CanonError> {
@@ -183,7 +196,7 @@ fn rows_range(
                     .unwrap_or(0);
                 return Err(CanonError::Estimate {
                     episode: input.name.to_string(),
-                    frame: start + bad,
+                    frame: first_row + start + bad,
                     source,
                 });
             }
@@ -200,7 +213,7 @@ fn rows_range(
             let pose_err = |column: &'static str| {
                 move |source| CanonError::Pose {
                     episode: input.name.to_string(),
-                    frame: row,
+                    frame: first_row + row,
                     column,
                     source,
                 }
@@ -225,7 +238,7 @@ fn rows_range(
                 .extend(canonical_action(&frame, input.action, act).map_err(pose_err("action"))?);
             let nn = knn(&canon, opts.knn).map_err(|source| CanonError::Knn {
                 episode: input.name.to_string(),
-                frame: row,
+                frame: first_row + row,
                 source,
             })?;
             out.neighbors.extend(nn);

@@ -12,7 +12,8 @@
 //! `meta/canon.json` adds the pipeline text as given, the inputs and the flag counts (staged
 //! with the rest of `meta/`, [`FinalizeOptions::extra_meta`]). Parts
 //! already on disk are skipped; then `finalize` numbers the episodes by source path and writes
-//! the dataset.
+//! the dataset. An episode is read, canonicalized and written one row group of
+//! [`rows_per_group`] rows at a time (issue 12 item 5).
 
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
@@ -23,7 +24,7 @@ use parquet::arrow::ProjectionMask;
 use serde::Serialize;
 
 use super::columns::{COL_FLAGS, canon_feature_names, canonical_schema, is_canon_column};
-use super::episode::{EpisodeInput, EpisodeOptions, canonicalize_episode};
+use super::episode::{EpisodeInput, EpisodeOptions, canonicalize_rows};
 use super::error::CanonError;
 use super::estimator::{Description, FrameEstimator, flags};
 use super::select::estimator_for;
@@ -34,7 +35,7 @@ use crate::dataset::layout::CANON_META_PATH;
 use crate::dataset::schema::{COL_ACTION, COL_POINTS, COL_STATE};
 use crate::dataset::{
     Cache, Dataset, DatasetError, FinalizeOptions, FinalizeSummary, PartKey, PartSelection,
-    Provenance, PruneSummary, SourceInfo, finalize, part_exists, write_part,
+    PartWriter, Provenance, PruneSummary, SourceInfo, finalize, part_exists, rows_per_group,
 };
 
 /// The stage name written into every file's metadata.
@@ -512,15 +513,7 @@ fn canon_parts(
                     .into());
                 }
                 None => {
-                    let computed =
-                        d.ds.read_episode(i)
-                            .map_err(CanonError::from)
-                            .and_then(|b| {
-                                let task = ep.tasks.first().map(String::as_str).unwrap_or_default();
-                                let (canon, deg) = canon_batch(estimator, d, &ep.source, &b, opts)?;
-                                write_part(cache, prov, task, &ep.source, &canon)?;
-                                Ok(deg)
-                            });
+                    let computed = canon_part(estimator, d, i, cache, prov, opts);
                     match computed {
                         Ok(deg) => (deg, false),
                         // The other episodes still get their parts (a re-run after the input
@@ -593,12 +586,43 @@ pub fn read_canon_meta(root: &Path) -> Result<CanonMeta, CanonError> {
     Ok(serde_json::from_str(&text).map_err(|e| DatasetError::json(&p, e))?)
 }
 
-/// One episode's batch with the canon columns appended; and its count of degenerate frames.
+/// Computes and writes the part of input episode `episode` of `d` one row group at a time
+/// (issue 12 item 5: an hour-long episode is never held whole); its count of degenerate frames.
+fn canon_part(
+    estimator: &dyn FrameEstimator,
+    d: &Input,
+    episode: usize,
+    cache: &Cache,
+    prov: &Provenance,
+    opts: &EpisodeOptions,
+) -> Result<u64, CanonError> {
+    let ep =
+        d.ds.episodes()
+            .get(episode)
+            .ok_or_else(|| input_err(&d.path, format!("no episode {episode}")))?;
+    let task = ep.tasks.first().map(String::as_str).unwrap_or_default();
+    let schema = canonical_schema(&*d.ds.schema()?, d.n_points, d.action.dim(), opts.knn)?;
+    let rows = rows_per_group(&schema);
+    let mut part = PartWriter::create(cache, prov, task, &ep.source, schema)?;
+    let mut degenerate = 0;
+    for batch in d.ds.episode_batches(episode, rows)? {
+        let first = usize::try_from(part.rows()).unwrap_or(usize::MAX);
+        let (canon, deg) = canon_batch(estimator, d, &ep.source, &batch?, first, opts)?;
+        part.write_group(&canon)?;
+        degenerate += deg;
+    }
+    part.finish()?;
+    Ok(degenerate)
+}
+
+/// Rows `first..` of an episode (a batch) with the canon columns appended; and its count of
+/// degenerate frames.
 fn canon_batch(
     estimator: &dyn FrameEstimator,
     d: &Input,
     source: &SourceInfo,
     batch: &RecordBatch,
+    first: usize,
     opts: &EpisodeOptions,
 ) -> Result<(RecordBatch, u64), CanonError> {
     let q = opts.knn;
@@ -619,7 +643,7 @@ fn canon_batch(
         state,
         actions,
     };
-    let o = canonicalize_episode(estimator, &input, opts)?;
+    let o = canonicalize_rows(estimator, &input, opts, first)?;
     let degenerate = o
         .flags
         .iter()

@@ -16,6 +16,10 @@
 //! own `meta/` files ([`FinalizeOptions::extra_meta`], canon's `meta/canon.json`) are staged
 //! with the rest, so they never lag behind `info.json`. Every step of the swap is a crash point
 //! ([`super::fault`]).
+//!
+//! Parts are copied row group by row group (issue 12 item 5): an episode's row groups in its
+//! part become its row groups in its data file, renumbered, and its stats are computed in
+//! passes over them ([`EpisodeStats`]), so memory does not grow with the episode's length.
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
@@ -36,11 +40,11 @@ use super::layout::{
     STATS_PATH, TASKS_PATH, hash_prefix, is_part_of_config,
 };
 use super::meta::{CanopyMeta, Info, features_of};
-use super::part::{PartInfo, PartKey, read_part_batch, read_part_info};
+use super::part::{PartInfo, PartKey, part_row_groups, read_part_info};
 use super::pq::ParquetFile;
 use super::provenance::{CANOPY_VERSION, Provenance, SourceInfo};
 use super::schema::{COL_EPISODE_INDEX, COL_INDEX, COL_TASK_INDEX, check_numbered_columns};
-use super::stats::DatasetStats;
+use super::stats::{DatasetStats, EpisodeStats};
 use super::tables::{EpisodeMeta, episode_row_bytes, write_episodes, write_tasks};
 
 /// Which parts go into the dataset.
@@ -233,20 +237,50 @@ pub fn finalize(out: &Path, cache: &Cache, opts: &FinalizeOptions) -> Result<Fin
             ));
             data_files.push(rel);
         }
-        let batch = read_part_batch(part)?;
-        let length = batch.num_rows() as u64;
+        let length = part.num_rows;
         let to = next_index
             .checked_add(length)
             .ok_or_else(|| DatasetError::schema("finalize", "global frame index overflows"))?;
-        let numbered = renumber(&schema, &batch, next_index, e64, task as u64, part)?;
         let context = format!("episode {e} ({})", part.source.path);
-        let s = DatasetStats::of_batch(&numbered, &context)?;
+        let numbering = Numbering {
+            first_index: next_index,
+            episode: e64,
+            task: task as u64,
+        };
+        // Row group by row group (issue 12 item 5): each goes to the data file as it is read
+        // and into the stats' first pass; later passes re-read only the columns they need.
+        let mut stats = EpisodeStats::new(&schema, length, &context)?;
+        let mut read = 0u64;
+        for batch in part_row_groups(part, None)? {
+            let batch = batch?;
+            let numbered = renumber(&schema, &batch, &numbering, read, part)?;
+            stats.add(&numbered)?;
+            if let Some((_, w)) = writer.as_mut() {
+                w.write(&numbered)?;
+                w.end_row_group()?;
+            }
+            read += batch.num_rows() as u64;
+        }
+        if read != length {
+            return Err(DatasetError::schema(
+                part.path.display().to_string(),
+                format!("{read} rows read, footer says {length}"),
+            ));
+        }
+        let mut columns = stats.end_pass()?;
+        while !columns.is_empty() {
+            let mut at = 0u64;
+            for batch in part_row_groups(part, Some(&columns))? {
+                let batch = batch?;
+                let numbered = renumber(&batch.schema(), &batch, &numbering, at, part)?;
+                stats.add(&numbered)?;
+                at += batch.num_rows() as u64;
+            }
+            columns = stats.end_pass()?;
+        }
+        let s = stats.finish();
         total.merge(&s)?;
         ep_stats.push(s);
-        if let Some((_, w)) = writer.as_mut() {
-            w.write(&numbered)?;
-            w.end_row_group()?;
-        }
         episodes.push(EpisodeMeta {
             episode_index: e64,
             tasks: vec![part.task.clone()],
@@ -442,27 +476,34 @@ fn common_schema(parts: &[PartInfo]) -> Result<SchemaRef> {
     Ok(schema)
 }
 
-/// The part's batch with the dataset's numbering.
-fn renumber(
-    schema: &SchemaRef,
-    batch: &RecordBatch,
+/// Where an episode sits in the dataset.
+struct Numbering {
     first_index: u64,
     episode: u64,
     task: u64,
+}
+
+/// Rows `row..` of a part (a row group, of some or all of its columns, `schema`'s fields) with
+/// the dataset's numbering.
+fn renumber(
+    schema: &SchemaRef,
+    batch: &RecordBatch,
+    numbering: &Numbering,
+    row: u64,
     part: &PartInfo,
 ) -> Result<RecordBatch> {
     let rows = batch.num_rows();
     let as_i64 = |v: u64| {
         i64::try_from(v).map_err(|_| DatasetError::schema("finalize", "numbering exceeds int64"))
     };
-    let first = as_i64(first_index)?;
+    let first = as_i64(numbering.first_index.saturating_add(row))?;
     let index: Vec<i64> = (0..rows as i64).map(|i| first.saturating_add(i)).collect();
     let mut columns: Vec<ArrayRef> = Vec::with_capacity(batch.num_columns());
     for (field, col) in schema.fields().iter().zip(batch.columns()) {
         let c: ArrayRef = match field.name().as_str() {
             COL_INDEX => Arc::new(Int64Array::from(index.clone())),
-            COL_EPISODE_INDEX => Arc::new(Int64Array::from(vec![as_i64(episode)?; rows])),
-            COL_TASK_INDEX => Arc::new(Int64Array::from(vec![as_i64(task)?; rows])),
+            COL_EPISODE_INDEX => Arc::new(Int64Array::from(vec![as_i64(numbering.episode)?; rows])),
+            COL_TASK_INDEX => Arc::new(Int64Array::from(vec![as_i64(numbering.task)?; rows])),
             _ => col.clone(),
         };
         columns.push(c);

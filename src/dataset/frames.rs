@@ -65,14 +65,26 @@ pub fn ingest_batch(
     rate_hz: f64,
     frames: &[FrameRecord],
 ) -> Result<RecordBatch> {
+    ingest_rows(shape, rate_hz, 0, None, frames)
+}
+
+/// Rows `first..first + frames.len()` of an episode in the ingest schema (one row group of a
+/// part written frame by frame); `last_tick` is the tick of the row before `first`.
+pub fn ingest_rows(
+    shape: &IngestShape,
+    rate_hz: f64,
+    first: u64,
+    last_tick: Option<u64>,
+    frames: &[FrameRecord],
+) -> Result<RecordBatch> {
     check_rate(rate_hz)?;
-    check_frames(shape, frames)?;
+    check_frames(shape, first, last_tick, frames)?;
     let rows = frames.len();
     let n = shape.n_points;
     let schema = ingest_schema(shape)?;
 
-    let frame_index: Vec<i64> = (0..rows)
-        .map(|i| i64::try_from(i).unwrap_or(i64::MAX))
+    let frame_index: Vec<i64> = (0..rows as u64)
+        .map(|i| i64::try_from(first + i).unwrap_or(i64::MAX))
         .collect();
     let timestamp: Vec<f32> = frames
         .iter()
@@ -110,11 +122,18 @@ pub fn ingest_batch(
     RecordBatch::try_new(schema, columns).map_err(|e| DatasetError::arrow("ingest batch", e))
 }
 
-fn check_frames(shape: &IngestShape, frames: &[FrameRecord]) -> Result<()> {
+fn check_frames(
+    shape: &IngestShape,
+    first: u64,
+    mut last: Option<u64>,
+    frames: &[FrameRecord],
+) -> Result<()> {
     let a = shape.action.dim();
-    let mut last: Option<u64> = None;
     for (i, f) in frames.iter().enumerate() {
-        let bad = |reason: String| DatasetError::Frame { frame: i, reason };
+        let frame = usize::try_from(first)
+            .unwrap_or(usize::MAX)
+            .saturating_add(i);
+        let bad = |reason: String| DatasetError::Frame { frame, reason };
         if f.points.len() != shape.n_points {
             return Err(bad(format!(
                 "{} points, the schema has {}",

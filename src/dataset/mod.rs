@@ -21,6 +21,7 @@ pub mod ordered;
 pub mod part;
 pub mod pq;
 pub mod provenance;
+pub mod rank;
 pub mod reader;
 pub mod schema;
 pub mod shards;
@@ -30,12 +31,15 @@ pub mod tables;
 pub use cache::{Cache, PruneSummary};
 pub use error::{DatasetError, Result};
 pub use finalize::{FinalizeOptions, FinalizeSummary, PartSelection, finalize, plan_files};
-pub use frames::{EpisodeRecord, FrameRecord, decode_ingest_batch, ingest_batch};
+pub use frames::{EpisodeRecord, FrameRecord, decode_ingest_batch, ingest_batch, ingest_rows};
 pub use layout::FileId;
 pub use meta::{CanopyMeta, FeatureInfo, Info};
-pub use part::{PartInfo, PartKey, part_exists, read_part_info, write_ingest_part, write_part};
+pub use part::{
+    IngestPartWriter, PartInfo, PartKey, PartWriter, part_exists, read_part_info, rows_per_group,
+    write_ingest_part, write_part,
+};
 pub use provenance::{Provenance, SourceInfo, config_hash, sha256_path, size_of_path};
 pub use reader::Dataset;
 pub use schema::{ActionKind, IngestShape, SchemaDoc, ingest_schema};
-pub use stats::{DatasetStats, FeatureStats};
+pub use stats::{DatasetStats, EpisodeStats, FeatureStats};
 pub use tables::EpisodeMeta;

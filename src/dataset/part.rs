@@ -3,22 +3,23 @@
 //! [`super::cache`]), holding that input's episode in the stage's full schema (numbering
 //! columns still episode-local) and, in its key-value metadata, the task, the input and the
 //! provenance. A re-run finds the part and skips the input; a crash loses only the part being
-//! written (it is atomic).
+//! written (it is atomic). A part is written and read one row group of [`rows_per_group`] rows
+//! at a time, so an hour-long episode never sits in memory whole (issue 12 item 5).
 
 use std::path::{Path, PathBuf};
 
 use arrow::array::RecordBatch;
-use arrow::datatypes::SchemaRef;
+use arrow::datatypes::{DataType, Schema, SchemaRef};
 
 use super::cache::Cache;
 use super::error::{DatasetError, Result};
-use super::frames::{EpisodeRecord, ingest_batch};
+use super::frames::{EpisodeRecord, FrameRecord, ingest_rows};
 use super::layout::part_file_name;
-use super::pq;
+use super::pq::{self, ParquetFile, RowGroups};
 use super::provenance::{
     KEY_CONFIG_HASH, KEY_INPUTS, KEY_STAGE, KEY_TASK, Provenance, SourceInfo, find_key,
 };
-use super::schema::{IngestShape, check_numbered_columns};
+use super::schema::{IngestShape, check_numbered_columns, ingest_schema};
 
 /// The identity of a part: the input's content hash and the config hash.
 #[derive(Debug, Clone, PartialEq, Eq, PartialOrd, Ord, Hash)]
@@ -68,7 +69,88 @@ pub fn part_exists(cache: &Cache, key: &PartKey) -> Result<bool> {
     p.try_exists().map_err(|e| DatasetError::io(&p, e))
 }
 
-/// Writes one input's episode (any stage's schema with the numbered columns) as its part.
+/// Bytes (uncompressed, as Arrow holds them) a row group of a part aims at: K rows of a
+/// schema whose rows take B bytes make a row group of K = this / B rows (ARCHITECTURE.md
+/// "Long episodes"). 4 MiB: 271 frames of 1024 coloured points, 1,060 of the sample's 256.
+pub const ROW_GROUP_BYTES: usize = 4 << 20;
+
+/// Rows per row group for `schema` (at least 1): [`ROW_GROUP_BYTES`] over a row's bytes,
+/// counting a variable-width value (a string) as 16 bytes.
+pub fn rows_per_group(schema: &Schema) -> usize {
+    let row: usize = schema
+        .fields()
+        .iter()
+        .map(|f| {
+            let mut t = f.data_type();
+            let mut n = 1usize;
+            while let DataType::FixedSizeList(item, k) = t {
+                n = n.saturating_mul(usize::try_from(*k).unwrap_or(0));
+                t = item.data_type();
+            }
+            n.saturating_mul(t.primitive_width().unwrap_or(16))
+        })
+        .sum();
+    (ROW_GROUP_BYTES / row.max(1)).max(1)
+}
+
+/// A part being written, one row group at a time (issue 12 item 5): an episode is never held
+/// whole. Atomic: dropped unfinished, it leaves nothing.
+pub struct PartWriter {
+    file: ParquetFile,
+    context: String,
+    source_path: String,
+}
+
+impl PartWriter {
+    /// The part of `source` under `prov` in `cache`, of `schema` (any stage's, with the
+    /// numbered columns).
+    pub fn create(
+        cache: &Cache,
+        prov: &Provenance,
+        task: &str,
+        source: &SourceInfo,
+        schema: SchemaRef,
+    ) -> Result<PartWriter> {
+        let key = PartKey::of(source, prov)?;
+        let path = key.path(cache);
+        let context = path.display().to_string();
+        check_numbered_columns(&context, &schema)?;
+        let mut kv = prov.key_values(std::slice::from_ref(source))?;
+        kv.push(parquet::file::metadata::KeyValue::new(
+            KEY_TASK.to_string(),
+            task.to_string(),
+        ));
+        Ok(PartWriter {
+            file: ParquetFile::create(&path, schema, kv)?,
+            context,
+            source_path: source.path.clone(),
+        })
+    }
+
+    /// Appends `batch` as one row group.
+    pub fn write_group(&mut self, batch: &RecordBatch) -> Result<()> {
+        self.file.write(batch)?;
+        self.file.end_row_group()
+    }
+
+    pub fn rows(&self) -> u64 {
+        self.file.rows()
+    }
+
+    /// Completes the part (it must have rows) and renames it into place.
+    pub fn finish(self) -> Result<PathBuf> {
+        if self.file.rows() == 0 {
+            return Err(DatasetError::schema(
+                self.context,
+                format!("the episode of `{}` has no frames", self.source_path),
+            ));
+        }
+        self.file.finish()
+    }
+}
+
+/// Writes one input's episode (any stage's schema with the numbered columns) as its part, in
+/// one row group.
 pub fn write_part(
     cache: &Cache,
     prov: &Provenance,
@@ -77,8 +159,7 @@ pub fn write_part(
     batch: &RecordBatch,
 ) -> Result<PathBuf> {
     let key = PartKey::of(source, prov)?;
-    let path = key.path(cache);
-    let context = path.display().to_string();
+    let context = key.path(cache).display().to_string();
     check_numbered_columns(&context, &batch.schema())?;
     if batch.num_rows() == 0 {
         return Err(DatasetError::schema(
@@ -86,12 +167,81 @@ pub fn write_part(
             format!("the episode of `{}` has no frames", source.path),
         ));
     }
-    let mut kv = prov.key_values(std::slice::from_ref(source))?;
-    kv.push(parquet::file::metadata::KeyValue::new(
-        KEY_TASK.to_string(),
-        task.to_string(),
-    ));
-    pq::write_file(&path, batch.schema(), std::slice::from_ref(batch), kv)
+    let mut w = PartWriter::create(cache, prov, task, source, batch.schema())?;
+    w.write_group(batch)?;
+    w.finish()
+}
+
+/// An ingest part fed frame by frame: every [`rows_per_group`] frames become a row group.
+pub struct IngestPartWriter {
+    part: PartWriter,
+    shape: IngestShape,
+    rate_hz: f64,
+    group: usize,
+    buffer: Vec<FrameRecord>,
+    /// The tick of the last frame written (ticks must increase across row groups too).
+    last_tick: Option<u64>,
+}
+
+impl IngestPartWriter {
+    pub fn create(
+        cache: &Cache,
+        prov: &Provenance,
+        shape: &IngestShape,
+        rate_hz: f64,
+        task: &str,
+        source: &SourceInfo,
+    ) -> Result<IngestPartWriter> {
+        super::frames::check_rate(rate_hz)?;
+        let schema = ingest_schema(shape)?;
+        let group = rows_per_group(&schema);
+        Ok(IngestPartWriter {
+            part: PartWriter::create(cache, prov, task, source, schema)?,
+            shape: *shape,
+            rate_hz,
+            group,
+            buffer: Vec::with_capacity(group),
+            last_tick: None,
+        })
+    }
+
+    /// The next frame (in frame order).
+    pub fn push(&mut self, frame: FrameRecord) -> Result<()> {
+        self.buffer.push(frame);
+        if self.buffer.len() >= self.group {
+            self.flush()?;
+        }
+        Ok(())
+    }
+
+    fn flush(&mut self) -> Result<()> {
+        if self.buffer.is_empty() {
+            return Ok(());
+        }
+        let first = self.part.rows();
+        let batch = ingest_rows(
+            &self.shape,
+            self.rate_hz,
+            first,
+            self.last_tick,
+            &self.buffer,
+        )?;
+        self.part.write_group(&batch)?;
+        self.last_tick = self.buffer.last().map(|f| f.tick);
+        self.buffer.clear();
+        Ok(())
+    }
+
+    /// Frames pushed so far.
+    pub fn frames(&self) -> u64 {
+        self.part.rows() + self.buffer.len() as u64
+    }
+
+    /// Writes the last row group and renames the part into place.
+    pub fn finish(mut self) -> Result<PathBuf> {
+        self.flush()?;
+        self.part.finish()
+    }
 }
 
 /// Writes an ingest episode as its part.
@@ -102,8 +252,12 @@ pub fn write_ingest_part(
     rate_hz: f64,
     episode: &EpisodeRecord,
 ) -> Result<PathBuf> {
-    let batch = ingest_batch(shape, rate_hz, &episode.frames)?;
-    write_part(cache, prov, &episode.task, &episode.source, &batch)
+    let mut w =
+        IngestPartWriter::create(cache, prov, shape, rate_hz, &episode.task, &episode.source)?;
+    for f in &episode.frames {
+        w.push(f.clone())?;
+    }
+    w.finish()
 }
 
 /// What finalize needs to know about a part without reading its rows.
@@ -157,18 +311,7 @@ pub fn read_part_info(path: &Path) -> Result<PartInfo> {
     })
 }
 
-/// Reads a part's episode.
-pub fn read_part_batch(info: &PartInfo) -> Result<RecordBatch> {
-    let batch = pq::read_batch(&info.path, None)?;
-    if batch.num_rows() as u64 != info.num_rows {
-        return Err(DatasetError::schema(
-            info.path.display().to_string(),
-            format!(
-                "{} rows read, footer says {}",
-                batch.num_rows(),
-                info.num_rows
-            ),
-        ));
-    }
-    Ok(batch)
+/// A part's rows, one row group at a time (of the root columns `columns`, all when `None`).
+pub fn part_row_groups(info: &PartInfo, columns: Option<&[String]>) -> Result<RowGroups> {
+    RowGroups::open(&info.path, columns)
 }

@@ -1,5 +1,5 @@
 //! Parquet files written atomically (zstd, key-value metadata) and read back whole or by
-//! row groups.
+//! row groups ([`RowGroups`]).
 
 use std::fs::File;
 use std::path::{Path, PathBuf};
@@ -7,8 +7,10 @@ use std::sync::Arc;
 
 use arrow::array::RecordBatch;
 use arrow::datatypes::{Schema, SchemaRef};
-use parquet::arrow::arrow_reader::ParquetRecordBatchReaderBuilder;
-use parquet::arrow::{ArrowSchemaConverter, ArrowWriter};
+use parquet::arrow::arrow_reader::{
+    ArrowReaderMetadata, ArrowReaderOptions, ParquetRecordBatchReaderBuilder,
+};
+use parquet::arrow::{ArrowSchemaConverter, ArrowWriter, ProjectionMask};
 use parquet::basic::{Compression, Encoding, Type as PhysicalType, ZstdLevel};
 use parquet::file::metadata::{KeyValue, ParquetMetaData};
 use parquet::file::properties::WriterProperties;
@@ -167,4 +169,104 @@ pub fn read_batch(path: &Path, row_groups: Option<Vec<usize>>) -> Result<RecordB
     }
     arrow::compute::concat_batches(&schema, &batches)
         .map_err(|e| DatasetError::arrow(path.display().to_string(), e))
+}
+
+/// A Parquet file read one row group at a time (issue 12 item 5: a part or an episode is never
+/// held whole): each item is one row group's rows, of the chosen root columns.
+pub struct RowGroups {
+    path: PathBuf,
+    file: File,
+    meta: ArrowReaderMetadata,
+    mask: ProjectionMask,
+    next: usize,
+}
+
+impl RowGroups {
+    /// Every row group of `path`, of the root columns named `columns` (all when `None`; by
+    /// root index, since `ProjectionMask::columns` splits names at '.', which canopy's have).
+    pub fn open(path: &Path, columns: Option<&[String]>) -> Result<RowGroups> {
+        let file = File::open(path).map_err(|e| DatasetError::io(path, e))?;
+        let meta = ArrowReaderMetadata::load(&file, ArrowReaderOptions::new())
+            .map_err(|e| DatasetError::parquet(path, e))?;
+        let mask = match columns {
+            None => ProjectionMask::all(),
+            Some(names) => {
+                let schema = meta.schema();
+                let roots = names
+                    .iter()
+                    .map(|n| {
+                        schema.index_of(n).map_err(|_| {
+                            DatasetError::schema(
+                                path.display().to_string(),
+                                format!("no column `{n}`"),
+                            )
+                        })
+                    })
+                    .collect::<Result<Vec<usize>>>()?;
+                ProjectionMask::roots(meta.parquet_schema(), roots)
+            }
+        };
+        Ok(RowGroups {
+            path: path.to_path_buf(),
+            file,
+            meta,
+            mask,
+            next: 0,
+        })
+    }
+
+    /// The file's footer.
+    pub fn metadata(&self) -> &Arc<ParquetMetaData> {
+        self.meta.metadata()
+    }
+
+    fn read_group(&self, g: usize) -> Result<RecordBatch> {
+        let rows = self
+            .meta
+            .metadata()
+            .row_groups()
+            .get(g)
+            .map_or(0, |rg| rg.num_rows());
+        let handle = self
+            .file
+            .try_clone()
+            .map_err(|e| DatasetError::io(&self.path, e))?;
+        let reader = ParquetRecordBatchReaderBuilder::new_with_metadata(handle, self.meta.clone())
+            .with_row_groups(vec![g])
+            .with_projection(self.mask.clone())
+            .with_batch_size(usize::try_from(rows).unwrap_or(1).max(1))
+            .build()
+            .map_err(|e| DatasetError::parquet(&self.path, e))?;
+        let ctx = self.path.display().to_string();
+        let mut batches = Vec::new();
+        for b in reader {
+            batches.push(b.map_err(|e| DatasetError::arrow(&ctx, e))?);
+        }
+        match batches.len() {
+            1 => batches
+                .pop()
+                .ok_or_else(|| DatasetError::schema(&ctx, "no batch")),
+            _ => {
+                let schema = match batches.first() {
+                    Some(b) => b.schema(),
+                    None => Arc::new(Schema::empty()),
+                };
+                arrow::compute::concat_batches(&schema, &batches)
+                    .map_err(|e| DatasetError::arrow(&ctx, e))
+            }
+        }
+    }
+}
+
+impl Iterator for RowGroups {
+    type Item = Result<RecordBatch>;
+
+    fn next(&mut self) -> Option<Result<RecordBatch>> {
+        if self.next >= self.meta.metadata().num_row_groups() {
+            return None;
+        }
+        let g = self.next;
+        self.next += 1;
+        Some(self.read_group(g))
+    }
 }

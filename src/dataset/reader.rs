@@ -1,5 +1,6 @@
 //! Reading a dataset back: `info.json`, the task and episode tables, and episodes as
-//! RecordBatches (one episode in memory at a time, read by its row groups). The episodes table
+//! RecordBatches (one episode in memory at a time, read by its row groups) or in batches of a
+//! few row groups' rows ([`Dataset::episode_batches`]). The episodes table
 //! is every `meta/episodes/chunk-*/file-*.parquet` in (chunk, file) order, as LeRobot splits it
 //! by size; each episode's data file is the one its row names.
 
@@ -8,6 +9,7 @@ use std::sync::Arc;
 
 use arrow::array::{AsArray, RecordBatch};
 use arrow::datatypes::{Int64Type, Schema, SchemaRef};
+use parquet::arrow::arrow_reader::{RowSelection, RowSelector};
 
 use super::error::{DatasetError, Result};
 use super::frames::{EpisodeRecord, column, decode_ingest_batch};
@@ -165,13 +167,36 @@ impl Dataset {
 
     /// One episode's rows.
     pub fn read_episode(&self, episode: usize) -> Result<RecordBatch> {
-        let ep = self
-            .episodes
+        let len = self.episode_meta(episode)?.length;
+        let rows = usize::try_from(len).unwrap_or(usize::MAX).max(1);
+        let batches = self
+            .episode_batches(episode, rows)?
+            .collect::<Result<Vec<_>>>()?;
+        let schema = match batches.first() {
+            Some(b) => b.schema(),
+            None => self.schema()?,
+        };
+        arrow::compute::concat_batches(&schema, &batches)
+            .map_err(|e| DatasetError::arrow(self.root.display().to_string(), e))
+    }
+
+    fn episode_meta(&self, episode: usize) -> Result<&EpisodeMeta> {
+        self.episodes
             .get(episode)
             .ok_or(DatasetError::EpisodeOutOfRange {
                 episode,
                 total: self.episodes.len(),
-            })?;
+            })
+    }
+
+    /// One episode's rows in batches of at most `rows` rows, each read when it is needed
+    /// (issue 12 item 5: an hour-long episode is never held whole).
+    pub fn episode_batches(
+        &self,
+        episode: usize,
+        rows: usize,
+    ) -> Result<impl Iterator<Item = Result<RecordBatch>> + use<>> {
+        let ep = self.episode_meta(episode)?;
         let path = self.data_file_path(ep.data_file)?;
         let ctx = path.display().to_string();
         // Row offset of the episode inside its file: episodes fill files in order.
@@ -183,11 +208,11 @@ impl Dataset {
             .unwrap_or(ep.dataset_from_index);
         let start = ep.dataset_from_index.saturating_sub(file_start);
         let end = start.saturating_add(ep.length);
-        let (meta, _) = pq::read_metadata(&path)?;
+        let b = pq::open(&path)?;
         let mut groups = Vec::new();
         let mut first_row: Option<u64> = None;
         let mut at = 0u64;
-        for (g, rg) in meta.row_groups().iter().enumerate() {
+        for (g, rg) in b.metadata().row_groups().iter().enumerate() {
             let n = u64::try_from(rg.num_rows()).unwrap_or(0);
             if at < end && at + n > start {
                 groups.push(g);
@@ -201,32 +226,40 @@ impl Dataset {
                 format!("no rows {start}..{end} for episode {episode}"),
             )
         })?;
-        let batch = pq::read_batch(&path, Some(groups))?;
-        let offset = usize::try_from(start - first_row).unwrap_or(usize::MAX);
-        let len = usize::try_from(ep.length).unwrap_or(usize::MAX);
-        if offset.saturating_add(len) > batch.num_rows() {
+        if end > at {
             return Err(DatasetError::schema(
                 &ctx,
                 format!("episode {episode} runs past the file's rows"),
             ));
         }
-        let batch = batch.slice(offset, len);
-        let batch = RecordBatch::try_new(
-            Arc::new(Schema::new(batch.schema().fields().clone())),
-            batch.columns().to_vec(),
-        )
-        .map_err(|e| DatasetError::arrow(&ctx, e))?;
-        let eps = column(&batch, COL_EPISODE_INDEX, &ctx)?
-            .as_primitive_opt::<Int64Type>()
-            .ok_or_else(|| DatasetError::column(&ctx, COL_EPISODE_INDEX, "not int64"))?;
-        if eps.iter().any(|v| v != Some(episode as i64)) {
-            return Err(DatasetError::column(
-                &ctx,
-                COL_EPISODE_INDEX,
-                format!("rows of episode {episode} hold other episode numbers"),
-            ));
-        }
-        Ok(batch)
+        let skip = usize::try_from(start - first_row).unwrap_or(usize::MAX);
+        let len = usize::try_from(ep.length).unwrap_or(usize::MAX);
+        let selection = RowSelection::from(vec![RowSelector::skip(skip), RowSelector::select(len)]);
+        let reader = b
+            .with_row_groups(groups)
+            .with_row_selection(selection)
+            .with_batch_size(rows.max(1))
+            .build()
+            .map_err(|e| DatasetError::parquet(&path, e))?;
+        Ok(reader.map(move |batch| {
+            let batch = batch.map_err(|e| DatasetError::arrow(&ctx, e))?;
+            let batch = RecordBatch::try_new(
+                Arc::new(Schema::new(batch.schema().fields().clone())),
+                batch.columns().to_vec(),
+            )
+            .map_err(|e| DatasetError::arrow(&ctx, e))?;
+            let eps = column(&batch, COL_EPISODE_INDEX, &ctx)?
+                .as_primitive_opt::<Int64Type>()
+                .ok_or_else(|| DatasetError::column(&ctx, COL_EPISODE_INDEX, "not int64"))?;
+            if eps.iter().any(|v| v != Some(episode as i64)) {
+                return Err(DatasetError::column(
+                    &ctx,
+                    COL_EPISODE_INDEX,
+                    format!("rows of episode {episode} hold other episode numbers"),
+                ));
+            }
+            Ok(batch)
+        }))
     }
 
     /// Streams every episode in order.

@@ -14,8 +14,8 @@ use super::{IngestError, IngestPlan};
 use crate::config::Pipeline;
 use crate::dataset::shards::{ShardManifest, assign_shards, plan_hash, write_manifest};
 use crate::dataset::{
-    Cache, EpisodeRecord, FinalizeOptions, IngestShape, PartKey, PartSelection, Provenance,
-    PruneSummary, SourceInfo, finalize, part_exists, size_of_path, write_ingest_part,
+    Cache, FinalizeOptions, IngestPartWriter, IngestShape, PartKey, PartSelection, Provenance,
+    PruneSummary, SourceInfo, finalize, part_exists, size_of_path,
 };
 use crate::sync::DropCounts;
 
@@ -255,10 +255,22 @@ fn convert_one(input: &Input, run: &Run) -> Result<(SourceInfo, BagStatus), Inge
     if part_exists(run.cache, &key)? {
         return Ok((source, BagStatus::Skipped));
     }
-    let ep = run
-        .plan
-        .ingest_bag(path, || run.progress.frame_done(path))?;
-    if ep.frames.is_empty() {
+    // Frames go to the part's writer as they are made (issue 12 item 5); an error or an
+    // empty episode drops the unfinished part (it is atomic).
+    let mut part = IngestPartWriter::create(
+        run.cache,
+        run.prov,
+        &shape_of(run.pipeline),
+        run.pipeline.ingest.rate_hz,
+        &run.pipeline.ingest.task,
+        &source,
+    )?;
+    let ep = run.plan.stream_bag(
+        path,
+        || run.progress.frame_done(path),
+        |f| Ok(part.push(f)?),
+    )?;
+    if ep.frames == 0 {
         let dropped = ep.drops.describe();
         return Err(IngestError::NoFrames {
             path: path.to_path_buf(),
@@ -273,22 +285,11 @@ fn convert_one(input: &Input, run: &Run) -> Result<(SourceInfo, BagStatus), Inge
             ),
         });
     }
-    let record = EpisodeRecord {
-        task: run.pipeline.ingest.task.clone(),
-        source,
-        frames: ep.frames,
-    };
-    write_ingest_part(
-        run.cache,
-        run.prov,
-        &shape_of(run.pipeline),
-        run.pipeline.ingest.rate_hz,
-        &record,
-    )?;
+    part.finish()?;
     Ok((
-        record.source,
+        source,
         BagStatus::Converted {
-            frames: record.frames.len() as u64,
+            frames: ep.frames,
             drops: ep.drops,
             empty_ticks: ep.empty_ticks,
             superseded_frames: ep.superseded_frames,

@@ -1,6 +1,11 @@
 //! One bag -> one episode (ARCHITECTURE.md "Time alignment", "Actions", "Extrinsics"), in steps:
 //! open and resolve the roles, pass 1 ([`scan`]), the camera the bag brings, the ticks, each
 //! tick's inputs, pass 2 ([`sample_frames`]), the kept clouds, their actions.
+//!
+//! Frames stream (issue 12 item 5): pass 2 hands each cloud on in tick order, its action is
+//! made as soon as the next kept frame's state is known (one frame of look-ahead), and the
+//! finished frame goes to the caller's sink (a part's writer), so memory does not grow with
+//! the bag; only the per-tick states (a few hundred bytes a tick) are held.
 
 use std::path::Path;
 
@@ -21,10 +26,24 @@ use crate::sync::{
 };
 use crate::tf::TfBuffer;
 
-/// What one bag gave.
+/// What one bag gave, its frames held (for tests and small bags; a batch streams them,
+/// [`IngestPlan::stream_bag`]). The other fields are [`StreamedEpisode`]'s.
 #[derive(Debug, Clone)]
 pub struct IngestedEpisode {
     pub frames: Vec<FrameRecord>,
+    pub ticks_with_frame: u64,
+    pub empty_ticks: u64,
+    pub superseded_frames: u64,
+    pub drops: DropCounts,
+    pub warnings: Vec<String>,
+    pub recovered: bool,
+}
+
+/// What one bag gave besides its frames, which went to a sink.
+#[derive(Debug, Clone)]
+pub struct StreamedEpisode {
+    /// Frames handed to the sink.
+    pub frames: u64,
     /// Ticks with a depth frame (before drops).
     pub ticks_with_frame: u64,
     /// Ticks of the episode's span with no depth frame (gaps).
@@ -136,12 +155,37 @@ impl TickDrop {
 }
 
 impl IngestPlan {
-    /// Ingests one bag against this plan. `on_frame` is called for every depth frame decoded.
+    /// Ingests one bag against this plan, its frames collected. `on_frame` is called for every
+    /// depth frame decoded.
     pub fn ingest_bag(
         &self,
         path: &Path,
         on_frame: impl FnMut(),
     ) -> Result<IngestedEpisode, IngestError> {
+        let mut frames = Vec::new();
+        let s = self.stream_bag(path, on_frame, |f| {
+            frames.push(f);
+            Ok(())
+        })?;
+        Ok(IngestedEpisode {
+            frames,
+            ticks_with_frame: s.ticks_with_frame,
+            empty_ticks: s.empty_ticks,
+            superseded_frames: s.superseded_frames,
+            drops: s.drops,
+            warnings: s.warnings,
+            recovered: s.recovered,
+        })
+    }
+
+    /// Ingests one bag against this plan, handing each finished frame to `sink` in frame
+    /// order. `on_frame` is called for every depth frame decoded.
+    pub fn stream_bag(
+        &self,
+        path: &Path,
+        mut on_frame: impl FnMut(),
+        mut sink: impl FnMut(FrameRecord) -> Result<(), IngestError>,
+    ) -> Result<StreamedEpisode, IngestError> {
         let cfg = self.config();
         let bag = crate::bag::open(path)?;
         let roles = Roles::resolve(&bag, path, cfg)?;
@@ -178,18 +222,31 @@ impl IngestPlan {
                 },
             }
         }
-        let results = sample_frames(
+        let mut actions = Actions {
+            control: cfg.control,
+            pending: None,
+            frames: 0,
+        };
+        sample_frames(
             &bag,
             path,
             &roles,
             &sampler,
             cfg.depth_scale,
             &wanted,
-            on_frame,
+            |slot, result| {
+                on_frame();
+                let (Some(s), Some(w)) = (states.get(slot), wanted.get(slot)) else {
+                    return Ok(());
+                };
+                match keep_cloud(s, w, result, &roles.depth.name, &mut drops) {
+                    Some(kept) => actions.push(kept, &mut sink),
+                    None => Ok(()),
+                }
+            },
         )?;
-        let kept = keep_clouds(states, &wanted, results, &roles.depth.name, &mut drops);
-        let frames = with_actions(kept, cfg.control, &mut drops);
-        Ok(IngestedEpisode {
+        let frames = actions.finish(&mut drops, &mut sink)?;
+        Ok(StreamedEpisode {
             frames,
             ticks_with_frame: ticks.frames.len() as u64,
             empty_ticks: ticks.empty_ticks,
@@ -264,65 +321,97 @@ struct Kept {
     commanded: Option<Se3>,
 }
 
-/// The ticks whose frame gave a cloud, in tick order; the others are counted.
-fn keep_clouds(
-    states: Vec<TickState>,
-    wanted: &[Wanted],
-    results: Vec<FrameResult>,
+/// The tick's frame with its cloud, or `None` when it gave none (counted).
+fn keep_cloud(
+    s: &TickState,
+    w: &Wanted,
+    result: FrameResult,
     depth_topic: &str,
     drops: &mut DropCounts,
-) -> Vec<Kept> {
-    let mut kept = Vec::with_capacity(states.len());
-    for ((s, w), result) in states.into_iter().zip(wanted).zip(results) {
-        match result {
-            FrameResult::TooFewPoints { valid, needed } => {
-                drops.add_with_example(&format!("too few points (< {needed})"), || {
-                    format!(
-                        "{}: {valid} valid points in the crop box",
-                        message_of_topic(w.depth as u64, depth_topic)
-                    )
-                });
-            }
-            FrameResult::Cloud { cloud, colors } => kept.push(Kept {
-                record: FrameRecord {
-                    tick: s.tick,
-                    timestamp_ns: s.stamp_ns,
-                    points: cloud.base,
-                    colors,
-                    state: state_vector(&s.state),
-                    action: Vec::new(),
-                },
-                state: s.state,
-                commanded: s.commanded,
-            }),
+) -> Option<Kept> {
+    match result {
+        FrameResult::TooFewPoints { valid, needed } => {
+            drops.add_with_example(&format!("too few points (< {needed})"), || {
+                format!(
+                    "{}: {valid} valid points in the crop box",
+                    message_of_topic(w.depth as u64, depth_topic)
+                )
+            });
+            None
         }
+        FrameResult::Cloud { cloud, colors } => Some(Kept {
+            record: FrameRecord {
+                tick: s.tick,
+                timestamp_ns: s.stamp_ns,
+                points: cloud.base,
+                colors,
+                state: state_vector(&s.state),
+                action: Vec::new(),
+            },
+            state: s.state,
+            commanded: s.commanded,
+        }),
     }
-    kept
 }
 
 /// Each kept frame's action: from its commanded pose, else from the next kept frame's state
-/// (the last frame then has none and is dropped).
-fn with_actions(kept: Vec<Kept>, control: ActionKind, drops: &mut DropCounts) -> Vec<FrameRecord> {
-    let next_states: Vec<EeState> = kept.iter().skip(1).map(|k| k.state).collect();
-    let mut frames = Vec::with_capacity(kept.len());
-    for (i, k) in kept.into_iter().enumerate() {
-        let target = match (k.commanded, next_states.get(i)) {
-            // A commanded pose: its gripper is the current width (the topic has none).
-            (Some(a), _) => EeState {
-                pose: a,
-                gripper: k.state.gripper,
-            },
-            (None, Some(next)) => *next,
-            (None, None) => {
-                drops.add(REASON_LAST_FRAME);
-                continue;
-            }
-        };
-        let action = match control {
+/// (the last frame then has none and is dropped). Holds one frame until the next arrives.
+struct Actions {
+    control: ActionKind,
+    pending: Option<Kept>,
+    /// Frames handed on.
+    frames: u64,
+}
+
+impl Actions {
+    fn emit(
+        &mut self,
+        k: Kept,
+        target: EeState,
+        sink: &mut impl FnMut(FrameRecord) -> Result<(), IngestError>,
+    ) -> Result<(), IngestError> {
+        let action = match self.control {
             ActionKind::Absolute => absolute_action(&target).to_vec(),
             ActionKind::Relative => relative_action(&k.state, &target).to_vec(),
         };
-        frames.push(FrameRecord { action, ..k.record });
+        self.frames += 1;
+        sink(FrameRecord { action, ..k.record })
     }
-    frames
+
+    /// A commanded pose as a target: its gripper is the current width (the topic has none).
+    fn commanded(k: &Kept) -> Option<EeState> {
+        k.commanded.map(|a| EeState {
+            pose: a,
+            gripper: k.state.gripper,
+        })
+    }
+
+    /// The next kept frame: the one before it now has its action.
+    fn push(
+        &mut self,
+        next: Kept,
+        sink: &mut impl FnMut(FrameRecord) -> Result<(), IngestError>,
+    ) -> Result<(), IngestError> {
+        let next_state = next.state;
+        if let Some(k) = self.pending.replace(next) {
+            let target = Actions::commanded(&k).unwrap_or(next_state);
+            self.emit(k, target, sink)?;
+        }
+        Ok(())
+    }
+
+    /// The last kept frame: handed on with a commanded pose, else dropped and counted.
+    fn finish(
+        mut self,
+        drops: &mut DropCounts,
+        sink: &mut impl FnMut(FrameRecord) -> Result<(), IngestError>,
+    ) -> Result<u64, IngestError> {
+        if let Some(k) = self.pending.take() {
+            match Actions::commanded(&k) {
+                Some(target) => self.emit(k, target, sink)?,
+                None => drops.add(REASON_LAST_FRAME),
+            }
+        }
+        Ok(self.frames)
+    }
 }

@@ -3,9 +3,11 @@
 //!
 //! Depth and colour of one tick may arrive in either order; a sampled cloud (N points) waits
 //! for its colour image, and a decoded colour image waits only while a chosen depth frame still
-//! needs it, so memory holds a few frames at most.
+//! needs it, so memory holds a few frames at most. Finished frames leave in the order of the
+//! ticks, each as soon as every earlier one has (issue 12 item 5: nothing here grows with the
+//! bag).
 
-use std::collections::HashMap;
+use std::collections::{BTreeMap, HashMap};
 use std::path::Path;
 
 use super::IngestError;
@@ -154,7 +156,7 @@ impl ColorJoin {
         color: usize,
         img: RgbImage,
         at: &At,
-        results: &mut [Option<FrameResult>],
+        done: &mut InOrder<impl FnMut(usize, FrameResult) -> Result<(), IngestError>>,
     ) -> Result<(), IngestError> {
         let slots: Vec<usize> = self
             .waiting
@@ -165,9 +167,7 @@ impl ColorJoin {
         for slot in slots {
             if let Some((_, cloud)) = self.waiting.remove(&slot) {
                 let colors = Some(colors_of(&cloud.pixel, &img, at)?);
-                if let Some(r) = results.get_mut(slot) {
-                    *r = Some(FrameResult::Cloud { cloud, colors });
-                }
+                done.put(slot, FrameResult::Cloud { cloud, colors })?;
                 if let Some(n) = self.need.get_mut(&color) {
                     *n = n.saturating_sub(1);
                 }
@@ -182,7 +182,27 @@ impl ColorJoin {
     }
 }
 
-/// Decodes and samples every wanted frame; results in the order of `wanted`.
+/// Results handed on in the order of their slots, each as soon as every earlier one is done
+/// (a frame waits only for its colour image or for a frame stamped earlier but stored later).
+struct InOrder<F> {
+    next: usize,
+    done: BTreeMap<usize, FrameResult>,
+    emit: F,
+}
+
+impl<F: FnMut(usize, FrameResult) -> Result<(), IngestError>> InOrder<F> {
+    fn put(&mut self, slot: usize, result: FrameResult) -> Result<(), IngestError> {
+        self.done.insert(slot, result);
+        while let Some(r) = self.done.remove(&self.next) {
+            (self.emit)(self.next, r)?;
+            self.next += 1;
+        }
+        Ok(())
+    }
+}
+
+/// Decodes and samples every wanted frame; hands each result to `emit` with its index in
+/// `wanted`, in that order (one call per wanted frame: a progress count too).
 pub fn sample_frames(
     bag: &Bag,
     path: &Path,
@@ -190,9 +210,13 @@ pub fn sample_frames(
     sampler: &FrameSampler,
     depth_scale: f64,
     wanted: &[Wanted],
-    mut on_frame: impl FnMut(),
-) -> Result<Vec<FrameResult>, IngestError> {
-    let mut results: Vec<Option<FrameResult>> = vec![None; wanted.len()];
+    emit: impl FnMut(usize, FrameResult) -> Result<(), IngestError>,
+) -> Result<(), IngestError> {
+    let mut results = InOrder {
+        next: 0,
+        done: BTreeMap::new(),
+        emit,
+    };
     let by_depth: HashMap<usize, usize> = wanted
         .iter()
         .enumerate()
@@ -225,12 +249,11 @@ pub fn sample_frames(
                 },
                 DepthData::F32(v) => Depth::F32(v),
             };
-            on_frame();
             let w = &wanted[slot];
             let cloud = match sampler.sample_with(d, &w.extrinsic) {
                 Ok(c) => c,
                 Err(CloudError::TooFewPoints { valid, needed }) => {
-                    results[slot] = Some(FrameResult::TooFewPoints { valid, needed });
+                    results.put(slot, FrameResult::TooFewPoints { valid, needed })?;
                     if let Some(c) = w.color {
                         join.release(c);
                     }
@@ -245,7 +268,7 @@ pub fn sample_frames(
                     });
                 }
             };
-            results[slot] = match (w.color, roles.color.as_ref()) {
+            let result = match (w.color, roles.color.as_ref()) {
                 (Some(c), Some(role)) => {
                     let color_at = At {
                         path,
@@ -259,6 +282,9 @@ pub fn sample_frames(
                     colors: None,
                 }),
             };
+            if let Some(r) = result {
+                results.put(slot, r)?;
+            }
         } else if let Some(role) = roles.color.as_ref() {
             if !join.needs(index) {
                 continue;
@@ -272,20 +298,17 @@ pub fn sample_frames(
             join.image(index, img, &at, &mut results)?;
         }
     }
-    results
-        .into_iter()
-        .enumerate()
-        .map(|(slot, r)| {
-            r.ok_or_else(|| IngestError::Value {
-                path: path.to_path_buf(),
-                topic: roles.depth.name.clone(),
-                index: wanted[slot].depth as u64,
-                message: "the second pass did not find this frame (or its colour) again: \
-                          was the bag modified while it was read?"
-                    .into(),
-            })
-        })
-        .collect()
+    match wanted.get(results.next) {
+        None => Ok(()),
+        Some(w) => Err(IngestError::Value {
+            path: path.to_path_buf(),
+            topic: roles.depth.name.clone(),
+            index: w.depth as u64,
+            message: "the second pass did not find this frame (or its colour) again: \
+                      was the bag modified while it was read?"
+                .into(),
+        }),
+    }
 }
 
 #[cfg(test)]

@@ -19,7 +19,7 @@ pub use batch::{
     BagOutcome, BagStatus, IngestOptions, IngestProgress, IngestSummary, NoProgress,
     discover_inputs, ingest_config_text, ingest_provenance, input_name, run_ingest,
 };
-pub use episode::{IngestedEpisode, ingest_bag};
+pub use episode::{IngestedEpisode, StreamedEpisode, ingest_bag};
 pub use error::IngestError;
 pub use join::{JoinSummary, join_ingest};
 pub use plan::{ExtrinsicSource, IngestPlan};

@@ -16,6 +16,7 @@ mod fuzz;
 mod geometry;
 mod ingest;
 mod inspect;
+mod long_bag;
 mod model_encoder;
 mod model_learned;
 mod model_policy;
