@@ -1,7 +1,7 @@
 //! Hour-long bags in bounded memory (issue 12 item 5): a generated 30-minute bag (10 Hz camera,
 //! 32x24, colour; `canopy-synth`) ingested and canonicalized (`pipelines/long-bag.toml`, 64
 //! points) by the stage binaries as child processes. Each child's peak resident set (the
-//! kernel's `ru_maxrss` of that child alone, from `wait4`) must stay under the figure measured
+//! kernel's `ru_maxrss` of that child alone, from `wait4` in a small launcher process) must stay under the figure measured
 //! when streaming landed plus 25%; the code before it held whole episodes (several copies) and
 //! peaked at 169 MB (ingest) and 313 MB (canon) on this bag (README "Long bags").
 
@@ -34,14 +34,54 @@ unsafe extern "C" {
     fn wait4(pid: i32, status: *mut i32, options: i32, rusage: *mut Rusage) -> i32;
 }
 
-/// Runs `cmd` to its end: (exit code, peak RSS in KiB, stderr).
+/// Environment of [`peak_rss_launcher`]: the command (a JSON array) and where to write
+/// "EXIT_CODE PEAK_KIB".
+const LAUNCH_CMD: &str = "CANOPY_IT_PEAK_RSS_CMD";
+const LAUNCH_OUT: &str = "CANOPY_IT_PEAK_RSS_OUT";
+
+/// Runs `args` (program first) to its end: (exit code, peak RSS in KiB, stderr). The stage is
+/// started by a fresh, small process ([`peak_rss_launcher`], this test binary run again): a
+/// process spawned straight from the test process would carry the test process's high-water
+/// mark into its `ru_maxrss` (the kernel keeps the old image's peak across `exec`).
+fn run_measured(args: &[String], dir: &Path, name: &str) -> (i32, u64, String) {
+    let log = dir.join(format!("{name}.log"));
+    let out = dir.join(format!("{name}.rss"));
+    let status = Command::new(std::env::current_exe().unwrap())
+        .args(["--exact", "long_bag::peak_rss_launcher", "--ignored"])
+        .args(["--test-threads=1", "--quiet"])
+        .env(LAUNCH_CMD, serde_json::to_string(args).unwrap())
+        .env(LAUNCH_OUT, &out)
+        .stdout(Stdio::null())
+        .stderr(Stdio::from(std::fs::File::create(&log).unwrap()))
+        .status()
+        .unwrap();
+    let text = std::fs::read_to_string(&log).unwrap_or_default();
+    assert!(status.success(), "launcher: {text}");
+    let result = std::fs::read_to_string(&out).unwrap();
+    let mut it = result.split_whitespace().map(|v| v.parse::<i64>().unwrap());
+    let (code, kib) = (it.next().unwrap(), it.next().unwrap());
+    (
+        i32::try_from(code).unwrap(),
+        u64::try_from(kib).unwrap(),
+        text,
+    )
+}
+
+/// Not a test of its own: [`run_measured`] runs this binary with this one selected to start a
+/// stage and report that child's exit code and `ru_maxrss` (`wait4`).
+#[test]
+#[ignore = "the launcher of a_30_minute_bag_ingests_and_canonicalizes_in_bounded_memory"]
 // `wait4` reaps the child (std's `wait` cannot report its resource usage).
 #[allow(clippy::zombie_processes)]
-fn run_measured(cmd: &mut Command, log: &Path) -> (i32, u64, String) {
-    let err = std::fs::File::create(log).unwrap();
-    let child = cmd
+fn peak_rss_launcher() {
+    // Run by hand (`--ignored`) it has nothing to launch.
+    let Ok(cmd) = std::env::var(LAUNCH_CMD) else {
+        return;
+    };
+    let args: Vec<String> = serde_json::from_str(&cmd).unwrap();
+    let child = Command::new(&args[0])
+        .args(&args[1..])
         .stdout(Stdio::null())
-        .stderr(Stdio::from(err))
         .spawn()
         .unwrap();
     let pid = i32::try_from(child.id()).unwrap();
@@ -56,8 +96,11 @@ fn run_measured(cmd: &mut Command, log: &Path) -> (i32, u64, String) {
     } else {
         -1
     };
-    let text = std::fs::read_to_string(log).unwrap_or_default();
-    (code, u64::try_from(usage.maxrss).unwrap_or(0), text)
+    std::fs::write(
+        std::env::var(LAUNCH_OUT).unwrap(),
+        format!("{code} {}", usage.maxrss),
+    )
+    .unwrap();
 }
 
 fn total_frames(dataset: &Path) -> u64 {
@@ -66,7 +109,6 @@ fn total_frames(dataset: &Path) -> u64 {
     info["total_frames"].as_u64().unwrap()
 }
 
-#[cfg(all(target_os = "linux", target_pointer_width = "64"))]
 #[test]
 fn a_30_minute_bag_ingests_and_canonicalizes_in_bounded_memory() {
     let dir = temp_dir("long_bag", "30min");
@@ -81,31 +123,33 @@ fn a_30_minute_bag_ingests_and_canonicalizes_in_bounded_memory() {
     assert!(synth.success());
     let pipeline = repo("pipelines/long-bag.toml");
 
+    let s = |p: &Path| p.to_string_lossy().into_owned();
     let clouds = dir.join("clouds");
-    let (code, ingest_kib, log) = run_measured(
-        Command::new(env!("CARGO_BIN_EXE_canopy-ingest"))
-            .arg("-p")
-            .arg(&pipeline)
-            .arg("-o")
-            .arg(&clouds)
-            .args(["-q", "-j", "1"])
-            .arg(&bags),
-        &dir.join("ingest.log"),
-    );
+    let ingest = [env!("CARGO_BIN_EXE_canopy-ingest"), "-p"].map(String::from);
+    let mut args = ingest.to_vec();
+    args.extend([
+        s(&pipeline),
+        "-o".into(),
+        s(&clouds),
+        "-q".into(),
+        "-j".into(),
+        "1".into(),
+    ]);
+    args.push(s(&bags));
+    let (code, ingest_kib, log) = run_measured(&args, &dir, "ingest");
     assert_eq!(code, 0, "{log}");
     assert_eq!(total_frames(&clouds), FRAMES, "{log}");
 
     let canonical = dir.join("canonical");
-    let (code, canon_kib, log) = run_measured(
-        Command::new(env!("CARGO_BIN_EXE_canopy-canon"))
-            .arg("-p")
-            .arg(&pipeline)
-            .arg("-o")
-            .arg(&canonical)
-            .arg("-q")
-            .arg(&clouds),
-        &dir.join("canon.log"),
-    );
+    let mut args = vec![env!("CARGO_BIN_EXE_canopy-canon").to_string(), "-p".into()];
+    args.extend([
+        s(&pipeline),
+        "-o".into(),
+        s(&canonical),
+        "-q".into(),
+        s(&clouds),
+    ]);
+    let (code, canon_kib, log) = run_measured(&args, &dir, "canon");
     assert_eq!(code, 0, "{log}");
     assert_eq!(total_frames(&canonical), FRAMES, "{log}");
     eprintln!("peak RSS: ingest {ingest_kib} KiB, canon {canon_kib} KiB");

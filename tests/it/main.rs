@@ -16,6 +16,8 @@ mod fuzz;
 mod geometry;
 mod ingest;
 mod inspect;
+// wait4 with the 64-bit Linux layout of `struct rusage`.
+#[cfg(all(target_os = "linux", target_pointer_width = "64"))]
 mod long_bag;
 mod model_encoder;
 mod model_learned;
