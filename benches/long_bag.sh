@@ -52,7 +52,7 @@ for bag in 30min 2gb; do
     2gb) pipeline=$WORK/n1024.toml ;;
   esac
   rm -rf "$WORK/clouds-$bag" "$WORK/clouds-$bag.cache" "$WORK/canonical-$bag" "$WORK/canonical-$bag.cache"
-  echo "bag-$bag: $(du -sb "$WORK/bag-$bag" | cut -f1) bytes"
+  echo "bag-$bag: $(du -sbL "$WORK/bag-$bag" | cut -f1) bytes"
   measure "ingest-$bag" "$BIN/canopy-ingest" -p "$pipeline" -o "$WORK/clouds-$bag" -q -j 1 "$WORK/bag-$bag"
   measure "canon-$bag" "$BIN/canopy-canon" -p "$pipeline" -o "$WORK/canonical-$bag" -q "$WORK/clouds-$bag"
   grep -o '"total_frames": [0-9]*' "$WORK/canonical-$bag/meta/info.json"

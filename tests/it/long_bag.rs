@@ -3,7 +3,7 @@
 //! points) by the stage binaries as child processes. Each child's peak resident set (the
 //! kernel's `ru_maxrss` of that child alone, from `wait4` in a small launcher process) must stay under the figure measured
 //! when streaming landed plus 25%; the code before it held whole episodes (several copies) and
-//! peaked at 169 MB (ingest) and 313 MB (canon) on this bag (README "Long bags").
+//! peaked at 120-169 MB (ingest) and 313-333 MB (canon) on this bag (README "Long bags").
 
 use std::path::Path;
 use std::process::{Command, Stdio};
@@ -15,10 +15,10 @@ use crate::support::{repo, temp_dir};
 const DURATION_S: &str = "1800";
 const FRAMES: u64 = 14_513;
 
-/// Peak RSS bounds (KiB): measured (AMD EPYC, 2 cores) 68,260 (ingest) and 62,968 (canon),
-/// plus 25%.
-const INGEST_PEAK_KIB: u64 = 68_260 * 5 / 4;
-const CANON_PEAK_KIB: u64 = 62_968 * 5 / 4;
+/// Peak RSS bounds (KiB): the README's figures (AMD EPYC, 2 cores) 72,056 (ingest) and 62,176
+/// (canon), plus 25%.
+const INGEST_PEAK_KIB: u64 = 72_056 * 5 / 4;
+const CANON_PEAK_KIB: u64 = 62_176 * 5 / 4;
 
 #[repr(C)]
 #[derive(Default)]
