@@ -3,7 +3,7 @@
 //! both coordinate sets: FPS runs on the camera-frame ones, so its picks cannot depend on the
 //! extrinsic, while the dataset stores the base-frame ones.
 
-use super::deproject::CameraPoints;
+use super::deproject::{CameraPoints, Deprojector, Depth};
 use super::error::CloudError;
 
 /// Largest deviation of `R R^T` from the identity (and of det R from 1) accepted as a rotation:
@@ -65,7 +65,9 @@ impl Extrinsic {
     /// `R p + t` in f64 (sum order: R_i0 x + R_i1 y + R_i2 z, then + t_i), rounded to f32.
     #[inline]
     pub fn apply(&self, p: [f32; 3]) -> [f32; 3] {
-        let [x, y, z] = p.map(f64::from);
+        // Spelled out rather than `p.map(f64::from)`, which the profile showed not inlined
+        // (4% of an ingest run, issue 13); the same conversions either way.
+        let (x, y, z) = (f64::from(p[0]), f64::from(p[1]), f64::from(p[2]));
         let r = &self.rotation;
         let t = &self.translation;
         [
@@ -111,10 +113,11 @@ impl CropBox {
     /// dataset stores lies inside the box as written).
     #[inline]
     pub fn contains(&self, p: [f32; 3]) -> bool {
-        (0..3).all(|a| {
+        let inside = |a: usize| {
             let v = f64::from(p[a]);
             v >= self.min[a] && v <= self.max[a]
-        })
+        };
+        inside(0) && inside(1) && inside(2)
     }
 }
 
@@ -133,6 +136,28 @@ impl CroppedCloud {
 
     pub fn is_empty(&self) -> bool {
         self.cam.is_empty()
+    }
+
+    /// Empties the cloud, keeping its buffers (and room for `points` points).
+    fn clear_for(&mut self, points: usize) {
+        for v in [&mut self.cam, &mut self.base] {
+            v.clear();
+            v.reserve(points);
+        }
+        self.pixel.clear();
+        self.pixel.reserve(points);
+    }
+
+    /// Transforms one camera point and keeps it when it is inside `bbox`: the crop step of both
+    /// [`transform_and_crop`] and [`deproject_and_crop_into`].
+    #[inline(always)]
+    fn keep_if_inside(&mut self, cam: [f32; 3], pixel: u32, extrinsic: &Extrinsic, bbox: &CropBox) {
+        let base = extrinsic.apply(cam);
+        if bbox.contains(base) {
+            self.cam.push(cam);
+            self.base.push(base);
+            self.pixel.push(pixel);
+        }
     }
 }
 
@@ -153,12 +178,26 @@ pub fn transform_and_crop(
     }
     let mut out = CroppedCloud::default();
     for (&cam, &pixel) in points.xyz.iter().zip(&points.pixel) {
-        let base = extrinsic.apply(cam);
-        if bbox.contains(base) {
-            out.cam.push(cam);
-            out.base.push(base);
-            out.pixel.push(pixel);
-        }
+        out.keep_if_inside(cam, pixel, extrinsic, bbox);
     }
     Ok(out)
+}
+
+/// Deprojects `depth`, transforms and crops in one pass over the image, into `out` (cleared
+/// first; its buffers are reused, so a caller that keeps `out` allocates nothing per frame).
+/// The same points in the same order as [`Deprojector::deproject`] then [`transform_and_crop`]
+/// (issue 13 item 2: no camera-point list between the two).
+pub fn deproject_and_crop_into(
+    deprojector: &Deprojector,
+    depth: Depth<'_>,
+    extrinsic: &Extrinsic,
+    bbox: &CropBox,
+    out: &mut CroppedCloud,
+) -> Result<(), CloudError> {
+    extrinsic.validate()?;
+    bbox.validate()?;
+    out.clear_for(deprojector.intrinsics().pixel_count()?);
+    deprojector.for_each_point(depth, |cam, pixel| {
+        out.keep_if_inside(cam, pixel, extrinsic, bbox);
+    })
 }

@@ -7,20 +7,65 @@
 use super::error::CloudError;
 use super::intrinsics::{Intrinsics, RayTables};
 
-/// A depth image's values, row-major without padding (`width * height` values).
+/// A depth image's values: packed (`width * height` values, row-major), or the byte rows of a
+/// raw `sensor_msgs/Image` read in place (no decoded copy of the image per frame, issue 13).
 #[derive(Debug, Clone, Copy)]
 pub enum Depth<'a> {
     /// `16UC1`: metres = raw / depth_scale (1000 for millimetres); raw 0 is invalid.
     U16 { data: &'a [u16], depth_scale: f64 },
     /// `32FC1`: metres; 0, NaN and infinities are invalid.
     F32(&'a [f32]),
+    /// `16UC1` as an Image message stores it: row v starts at byte `v * step`, two bytes a
+    /// sample in the given byte order; the last row may omit its padding.
+    U16Rows {
+        rows: &'a [u8],
+        step: usize,
+        big_endian: bool,
+        depth_scale: f64,
+    },
+    /// `32FC1` rows, laid out as [`Depth::U16Rows`] with four bytes a sample.
+    F32Rows {
+        rows: &'a [u8],
+        step: usize,
+        big_endian: bool,
+    },
 }
 
 impl Depth<'_> {
-    fn len(&self) -> usize {
-        match self {
-            Depth::U16 { data, .. } => data.len(),
-            Depth::F32(data) => data.len(),
+    /// Checks that the buffer holds a `width x height` image (`expected` = their product).
+    fn check_size(&self, width: u32, height: u32, expected: usize) -> Result<(), CloudError> {
+        let packed = |len: usize| {
+            if len == expected {
+                Ok(())
+            } else {
+                Err(CloudError::DepthSizeMismatch {
+                    width,
+                    height,
+                    len,
+                    expected,
+                })
+            }
+        };
+        let rows = |rows: &[u8], step: usize, bytes: usize| {
+            // width, height <= 2^24 (checked by pixel_count), so none of this overflows u64.
+            let row_len = width as usize * bytes;
+            let need = (height as usize - 1) * step + row_len;
+            if step < row_len || rows.len() < need {
+                Err(CloudError::DepthRowsTooShort {
+                    width,
+                    height,
+                    step,
+                    len: rows.len(),
+                })
+            } else {
+                Ok(())
+            }
+        };
+        match *self {
+            Depth::U16 { data, .. } => packed(data.len()),
+            Depth::F32(data) => packed(data.len()),
+            Depth::U16Rows { rows: r, step, .. } => rows(r, step, 2),
+            Depth::F32Rows { rows: r, step, .. } => rows(r, step, 4),
         }
     }
 }
@@ -108,56 +153,110 @@ impl Deprojector {
         self.range
     }
 
-    /// Deprojects one frame; the depth buffer must hold exactly `width * height` values.
+    /// Deprojects one frame; the depth buffer must hold exactly `width * height` values (or, for
+    /// byte rows, `height` rows of `step` bytes).
     pub fn deproject(&self, depth: Depth<'_>) -> Result<CameraPoints, CloudError> {
+        let mut out = CameraPoints::default();
+        self.for_each_point(depth, |xyz, pixel| {
+            out.xyz.push(xyz);
+            out.pixel.push(pixel);
+        })?;
+        Ok(out)
+    }
+
+    /// Calls `f(camera point, pixel index)` for every valid depth pixel, in row-major order: the
+    /// one deprojection loop, which [`Deprojector::deproject`] collects and
+    /// [`super::crop::deproject_and_crop_into`] crops on the fly.
+    pub fn for_each_point(
+        &self,
+        depth: Depth<'_>,
+        f: impl FnMut([f32; 3], u32),
+    ) -> Result<(), CloudError> {
         let (width, height) = (self.intrinsics.width, self.intrinsics.height);
         let expected = self.intrinsics.pixel_count()?;
-        if depth.len() != expected {
-            return Err(CloudError::DepthSizeMismatch {
-                width,
-                height,
-                len: depth.len(),
-                expected,
-            });
-        }
+        depth.check_size(width, height, expected)?;
         let scale = match depth {
-            Depth::U16 { depth_scale, .. } => {
+            Depth::U16 { depth_scale, .. } | Depth::U16Rows { depth_scale, .. } => {
                 let s = depth_scale as f32;
                 if !(s.is_finite() && s > 0.0) {
                     return Err(CloudError::InvalidDepthScale(depth_scale));
                 }
                 s
             }
-            Depth::F32(_) => 1.0,
+            Depth::F32(_) | Depth::F32Rows { .. } => 1.0,
         };
-        let mut out = CameraPoints::default();
         let w = width as usize;
+        // z of pixel (v, u); 0 (invalid whatever the range says) for a raw 0. z = f32(raw) /
+        // f32(depth_scale): a division, not a multiplication by the reciprocal, so the last bit
+        // is the reference's. Sizes were checked above, so no index is out of range; `get`
+        // keeps that a 0 (invalid) rather than a panic all the same.
+        let u16_z = |raw: u16| {
+            if raw == 0 {
+                0.0
+            } else {
+                f32::from(raw) / scale
+            }
+        };
+        match depth {
+            Depth::U16 { data, .. } => {
+                self.walk(|v, u| data.get(v * w + u).map_or(0.0, |&raw| u16_z(raw)), f)
+            }
+            Depth::F32(data) => self.walk(|v, u| data.get(v * w + u).copied().unwrap_or(0.0), f),
+            Depth::U16Rows {
+                rows,
+                step,
+                big_endian,
+                ..
+            } => self.walk(
+                |v, u| {
+                    let i = v * step + 2 * u;
+                    rows.get(i..i + 2).map_or(0.0, |b| {
+                        let b = [b[0], b[1]];
+                        u16_z(if big_endian {
+                            u16::from_be_bytes(b)
+                        } else {
+                            u16::from_le_bytes(b)
+                        })
+                    })
+                },
+                f,
+            ),
+            Depth::F32Rows {
+                rows,
+                step,
+                big_endian,
+            } => self.walk(
+                |v, u| {
+                    let i = v * step + 4 * u;
+                    rows.get(i..i + 4).map_or(0.0, |b| {
+                        let b = [b[0], b[1], b[2], b[3]];
+                        if big_endian {
+                            f32::from_be_bytes(b)
+                        } else {
+                            f32::from_le_bytes(b)
+                        }
+                    })
+                },
+                f,
+            ),
+        }
+        Ok(())
+    }
+
+    /// The pixel loop over `z_at(v, u)`, monomorphized per depth layout.
+    #[inline(always)]
+    fn walk(&self, z_at: impl Fn(usize, usize) -> f32, mut f: impl FnMut([f32; 3], u32)) {
+        let w = self.intrinsics.width as usize;
         for (v, &yv) in self.tables.ys.iter().enumerate() {
-            let row_start = v * w;
             for (u, &xu) in self.tables.xs.iter().enumerate() {
-                let i = row_start + u;
-                let z = match depth {
-                    Depth::U16 { data, .. } => match data.get(i) {
-                        // raw 0 is invalid whatever the range says.
-                        Some(&0) | None => continue,
-                        // z = f32(raw) / f32(depth_scale): a division, not a multiplication
-                        // by the reciprocal, so the last bit is the reference's.
-                        Some(&raw) => f32::from(raw) / scale,
-                    },
-                    Depth::F32(data) => match data.get(i) {
-                        Some(&z) => z,
-                        None => continue,
-                    },
-                };
+                let z = z_at(v, u);
                 if !self.range.accepts(z) {
                     continue;
                 }
-                out.xyz.push([xu * z, yv * z, z]);
-                // i < width * height <= u32::MAX (checked by pixel_count).
-                out.pixel.push(i as u32);
+                // v * w + u < width * height <= u32::MAX (checked by pixel_count).
+                f([xu * z, yv * z, z], (v * w + u) as u32);
             }
         }
-        Ok(out)
     }
 }
 

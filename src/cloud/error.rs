@@ -19,6 +19,16 @@ pub enum CloudError {
         len: usize,
         expected: usize,
     },
+    #[error(
+        "depth rows of {len} bytes with step {step} cannot hold a {width}x{height} image (step \
+         below the row length, or fewer bytes than the rows need)"
+    )]
+    DepthRowsTooShort {
+        width: u32,
+        height: u32,
+        step: usize,
+        len: usize,
+    },
     #[error("depth_scale = {0} is not valid (must be finite and > 0, and stay so as f32)")]
     InvalidDepthScale(f64),
     #[error("depth range [{min_m}, {max_m}] m is not valid (finite, min <= max)")]

@@ -14,7 +14,7 @@ pub mod intrinsics;
 pub mod pad;
 pub mod sample;
 
-pub use crop::{CropBox, CroppedCloud, Extrinsic, transform_and_crop};
+pub use crop::{CropBox, CroppedCloud, Extrinsic, deproject_and_crop_into, transform_and_crop};
 pub use deproject::{CameraPoints, Deprojector, Depth, DepthRange, deproject};
 pub use error::CloudError;
 pub use fps::{FpsStats, fps, fps_reference, fps_reference_with_stats, fps_with_stats};

@@ -1,7 +1,9 @@
 //! The whole per-frame chain for ingest: deproject -> base frame + crop -> FPS (with pad policy),
 //! returning the picked base-frame points and their pixel indices (for colours).
 
-use super::crop::{CropBox, CroppedCloud, Extrinsic, transform_and_crop};
+use std::cell::RefCell;
+
+use super::crop::{CropBox, CroppedCloud, Extrinsic, deproject_and_crop_into, transform_and_crop};
 use super::deproject::{CameraPoints, Deprojector, Depth, DepthRange};
 use super::error::CloudError;
 use super::intrinsics::Intrinsics;
@@ -64,6 +66,14 @@ pub fn sample_cropped(cloud: &CroppedCloud, cfg: &FpsConfig) -> Result<SampledCl
     Ok(out)
 }
 
+thread_local! {
+    /// The cropped cloud of the frame being sampled, reused from frame to frame (issue 13 item 2:
+    /// no image-sized allocation per frame). Per thread rather than in [`FrameSampler`], so that
+    /// one sampler stays shareable (`Sync`) between threads that sample frames of one bag; it
+    /// holds up to `width * height` points (28 bytes each) for the thread's lifetime.
+    static CROPPED: RefCell<CroppedCloud> = RefCell::new(CroppedCloud::default());
+}
+
 /// One camera's whole chain, set up once per bag and applied to every depth frame.
 #[derive(Debug, Clone, PartialEq)]
 pub struct FrameSampler {
@@ -104,8 +114,10 @@ impl FrameSampler {
         depth: Depth<'_>,
         extrinsic: &Extrinsic,
     ) -> Result<SampledCloud, CloudError> {
-        let points = self.deprojector.deproject(depth)?;
-        crop_and_sample(&points, extrinsic, &self.bbox, &self.fps)
+        CROPPED.with_borrow_mut(|cropped| {
+            deproject_and_crop_into(&self.deprojector, depth, extrinsic, &self.bbox, cropped)?;
+            sample_cropped(cropped, &self.fps)
+        })
     }
 
     /// Deproject, crop and sample one frame with the fixed extrinsic.

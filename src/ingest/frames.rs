@@ -13,8 +13,8 @@ use super::roles::{At, Kind, Roles};
 use crate::bag::{Bag, RawMessage};
 use crate::cloud::{CloudError, Depth, Extrinsic, FrameSampler, SampledCloud};
 use crate::msg::{
-    CompressedImage, DepthData, DepthImage, Image, RgbImage, RosMessage, decode_color,
-    decode_compressed_color, decode_compressed_depth, decode_depth,
+    CompressedImage, DepthData, DepthImage, DepthRows, Image, RgbImage, RosMessage, color_rows,
+    decode_compressed_color, decode_compressed_depth, depth_rows,
 };
 
 /// One chosen depth frame: which messages, and the extrinsic at its stamp.
@@ -38,61 +38,140 @@ pub enum FrameResult {
     TooFewPoints { valid: usize, needed: usize },
 }
 
+/// A colour frame kept to colour points: a raw `Image` message as received (checked; its pixels
+/// are read only at the sampled points, issue 13 item 2), or a JPEG/PNG decoded whole.
+enum ColorFrame {
+    Raw(Vec<u8>),
+    Decoded(RgbImage),
+}
+
 /// The colours of the sampled pixels; a pixel outside the image is an error naming it (never
 /// black: a colour image shorter than its declared size must not colour points).
-fn colors_of(pixels: &[u32], img: &RgbImage, at: &At) -> Result<Vec<[u8; 3]>, IngestError> {
-    pixels
-        .iter()
-        .map(|&p| {
-            let i = p as usize * 3;
-            match img.data.get(i..i + 3) {
-                Some(c) => Ok([c[0], c[1], c[2]]),
-                None => Err(at.value(format!(
-                    "sampled pixel {p} is outside the {}x{} colour image ({} bytes)",
-                    img.width,
-                    img.height,
-                    img.data.len()
-                ))),
-            }
-        })
-        .collect()
+fn colors_of(pixels: &[u32], frame: &ColorFrame, at: &At) -> Result<Vec<[u8; 3]>, IngestError> {
+    let outside = |p: u32, width: u32, height: u32, bytes: usize| {
+        at.value(format!(
+            "sampled pixel {p} is outside the {width}x{height} colour image ({bytes} bytes)"
+        ))
+    };
+    match frame {
+        ColorFrame::Raw(data) => {
+            // Decoded and checked when it arrived (`decode_color_frame`): this re-reads the
+            // header only.
+            let img = Image::decode(data).map_err(|e| at.msg(e))?;
+            let rows = color_rows(&img).map_err(|e| at.msg(e))?;
+            pixels
+                .iter()
+                .map(|&p| {
+                    rows.rgb(p)
+                        .ok_or_else(|| outside(p, img.width, img.height, img.data.len()))
+                })
+                .collect()
+        }
+        ColorFrame::Decoded(img) => pixels
+            .iter()
+            .map(|&p| {
+                let i = p as usize * 3;
+                match img.data.get(i..i + 3) {
+                    Some(c) => Ok([c[0], c[1], c[2]]),
+                    None => Err(outside(p, img.width, img.height, img.data.len())),
+                }
+            })
+            .collect(),
+    }
+}
+
+/// One depth frame as decoded: a raw `Image`'s rows read in place (no copy), or a
+/// compressedDepth PNG decoded into samples.
+enum DepthFrame<'a> {
+    Rows(DepthRows<'a>),
+    Decoded(DepthImage),
+}
+
+impl DepthFrame<'_> {
+    fn size(&self) -> (u32, u32) {
+        match self {
+            DepthFrame::Rows(r) => (r.width, r.height),
+            DepthFrame::Decoded(d) => (d.width, d.height),
+        }
+    }
+
+    /// The samples as the deprojection reads them.
+    fn as_depth(&self, depth_scale: f64) -> Depth<'_> {
+        match self {
+            DepthFrame::Rows(r) if r.float => Depth::F32Rows {
+                rows: r.data,
+                step: r.step,
+                big_endian: r.big_endian,
+            },
+            DepthFrame::Rows(r) => Depth::U16Rows {
+                rows: r.data,
+                step: r.step,
+                big_endian: r.big_endian,
+                depth_scale,
+            },
+            DepthFrame::Decoded(d) => match &d.data {
+                DepthData::U16(v) => Depth::U16 {
+                    data: v,
+                    depth_scale,
+                },
+                DepthData::F32(v) => Depth::F32(v),
+            },
+        }
+    }
 }
 
 /// Decodes one depth message, which must have the CameraInfo's size.
-fn decode_depth_frame(
-    m: &RawMessage,
+fn decode_depth_frame<'a>(
+    m: &'a RawMessage,
     at: &At,
     size: (u32, u32),
-) -> Result<DepthImage, IngestError> {
+) -> Result<DepthFrame<'a>, IngestError> {
     let depth = match at.role.kind {
-        Kind::Image => decode_depth(&Image::decode(&m.data).map_err(|e| at.msg(e))?),
-        _ => decode_compressed_depth(&CompressedImage::decode(&m.data).map_err(|e| at.msg(e))?),
+        Kind::Image => Image::decode(&m.data)
+            .and_then(|img| depth_rows(&img))
+            .map(DepthFrame::Rows),
+        _ => CompressedImage::decode(&m.data)
+            .and_then(|c| decode_compressed_depth(&c))
+            .map(DepthFrame::Decoded),
     }
     .map_err(|e| at.msg(e))?;
-    if (depth.width, depth.height) != size {
+    let (width, height) = depth.size();
+    if (width, height) != size {
         return Err(at.value(format!(
-            "depth is {}x{} but CameraInfo says {}x{}",
-            depth.width, depth.height, size.0, size.1
+            "depth is {width}x{height} but CameraInfo says {}x{}",
+            size.0, size.1
         )));
     }
     Ok(depth)
 }
 
-/// Decodes one colour message, which must be registered to depth (same size).
-fn decode_color_frame(m: &RawMessage, at: &At, size: (u32, u32)) -> Result<RgbImage, IngestError> {
-    let img = match at.role.kind {
-        Kind::Image => decode_color(&Image::decode(&m.data).map_err(|e| at.msg(e))?),
-        _ => decode_compressed_color(&CompressedImage::decode(&m.data).map_err(|e| at.msg(e))?),
-    }
-    .map_err(|e| at.msg(e))?;
-    if (img.width, img.height) != size {
+/// Checks one colour message, which must be registered to depth (same size): a raw one is
+/// kept as it came (`m` is taken, not copied), a compressed one decoded.
+fn decode_color_frame(m: RawMessage, at: &At, size: (u32, u32)) -> Result<ColorFrame, IngestError> {
+    let (frame, (width, height)) = match at.role.kind {
+        Kind::Image => {
+            let got = {
+                let img = Image::decode(&m.data).map_err(|e| at.msg(e))?;
+                let rows = color_rows(&img).map_err(|e| at.msg(e))?;
+                (rows.width, rows.height)
+            };
+            (ColorFrame::Raw(m.data), got)
+        }
+        _ => {
+            let c = CompressedImage::decode(&m.data).map_err(|e| at.msg(e))?;
+            let img = decode_compressed_color(&c).map_err(|e| at.msg(e))?;
+            let got = (img.width, img.height);
+            (ColorFrame::Decoded(img), got)
+        }
+    };
+    if (width, height) != size {
         return Err(at.value(format!(
-            "colour is {}x{} but depth is {}x{}: colour must be registered to depth (e.g. \
-             aligned_depth_to_color) to colour the points",
-            img.width, img.height, size.0, size.1
+            "colour is {width}x{height} but depth is {}x{}: colour must be registered to depth \
+             (e.g. aligned_depth_to_color) to colour the points",
+            size.0, size.1
         )));
     }
-    Ok(img)
+    Ok(frame)
 }
 
 /// Joins sampled clouds with their colour images, holding each only as long as needed.
@@ -100,8 +179,8 @@ fn decode_color_frame(m: &RawMessage, at: &At, size: (u32, u32)) -> Result<RgbIm
 struct ColorJoin {
     /// Colour message -> wanted frames that still need it.
     need: HashMap<usize, usize>,
-    /// Decoded colour images some waiting or future cloud needs.
-    ready: HashMap<usize, RgbImage>,
+    /// Colour frames some waiting or future cloud needs.
+    ready: HashMap<usize, ColorFrame>,
     /// Slot -> (colour message, sampled cloud) waiting for that image.
     waiting: HashMap<usize, (usize, SampledCloud)>,
 }
@@ -152,7 +231,7 @@ impl ColorJoin {
     fn image(
         &mut self,
         color: usize,
-        img: RgbImage,
+        img: ColorFrame,
         at: &At,
         results: &mut [Option<FrameResult>],
     ) -> Result<(), IngestError> {
@@ -218,13 +297,7 @@ pub fn sample_frames(
                 index: m.topic_index,
             };
             let depth = decode_depth_frame(&m, &at, size)?;
-            let d = match &depth.data {
-                DepthData::U16(v) => Depth::U16 {
-                    data: v,
-                    depth_scale,
-                },
-                DepthData::F32(v) => Depth::F32(v),
-            };
+            let d = depth.as_depth(depth_scale);
             on_frame();
             let w = &wanted[slot];
             let cloud = match sampler.sample_with(d, &w.extrinsic) {
@@ -268,7 +341,7 @@ pub fn sample_frames(
                 role,
                 index: m.topic_index,
             };
-            let img = decode_color_frame(&m, &at, size)?;
+            let img = decode_color_frame(m, &at, size)?;
             join.image(index, img, &at, &mut results)?;
         }
     }
@@ -307,11 +380,11 @@ mod tests {
             role: &role,
             index: 7,
         };
-        let img = RgbImage {
+        let img = ColorFrame::Decoded(RgbImage {
             width: 2,
             height: 2,
             data: vec![10, 20, 30, 40, 50, 60],
-        };
+        });
         assert_eq!(
             colors_of(&[1, 0], &img, &at).unwrap(),
             vec![[40, 50, 60], [10, 20, 30]]

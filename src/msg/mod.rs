@@ -19,7 +19,10 @@ pub use compressed::{
 };
 pub use error::{CdrFault, MsgError};
 pub use geometry_msgs::{Pose, PoseStamped, TfMessage, Transform, TransformStamped};
-pub use image::{DepthData, DepthImage, RgbImage, decode_color, decode_depth};
+pub use image::{
+    ColorRows, DepthData, DepthImage, DepthRows, RgbImage, color_rows, decode_color, decode_depth,
+    depth_rows,
+};
 pub use sensor_msgs::{CameraInfo, CompressedImage, Image, JointState, RegionOfInterest};
 pub use std_msgs::{Float32, Float64, Header, Time};
 
