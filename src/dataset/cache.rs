@@ -5,6 +5,7 @@
 //! ```text
 //! CACHE/                 default: OUT.cache, beside OUT (`out/sample/clouds.cache`)
 //!   parts/<input-sha256[..16]>-<config-hash[..16]>.parquet
+//!   hashes/<sha256(absolute path)[..32]>.json   content hash index of the inputs (below)
 //!   finalize.tmp/        the new data/ + meta/ being built
 //!   previous.tmp/        the old data/ + meta/ being swapped out
 //! ```
@@ -14,6 +15,15 @@
 //! ([`Cache::prune`] drops every part the dataset's current run does not name). Datasets written
 //! before the cache moved out kept their parts in `OUT/.parts`: the first [`Cache::open`] moves
 //! them into the cache by rename.
+//!
+//! **Input hash index** (issue 13 item 2): the part key needs each input's SHA-256 before
+//! anything else, and hashing a 1.4 GB bag costs seconds on a no-op re-run. [`Cache::source_info`]
+//! hashes like [`super::sha256_path`] but takes each file's hash from `hashes/` when the file's
+//! (absolute path, device, inode, size, mtime, ctime) are those recorded with it. ctime cannot be
+//! set back by a user (`touch -d` sets mtime, and moves ctime forward), so any rewrite is seen. A
+//! file changed in the second before it was hashed is not recorded (a later write in the same
+//! timestamp tick could leave all of these unchanged: git's "racy" entries). Any entry that does
+//! not parse or match is ignored and rewritten: the index is only ever a shortcut to the hash.
 
 use std::collections::BTreeSet;
 use std::ffi::OsString;
@@ -21,6 +31,7 @@ use std::path::{Path, PathBuf};
 
 use super::atomic::{
     TEMP_SUFFIX, create_dir_all, remove_dir_all_if_exists, remove_stale_temp_files, sync_dir,
+    write_atomic,
 };
 use super::error::{DatasetError, Result};
 use super::layout::{
@@ -28,6 +39,64 @@ use super::layout::{
     is_part_file_name,
 };
 use super::part::PartKey;
+use super::provenance::{SourceInfo, sha256_file, sha256_path_with};
+
+/// `CACHE/hashes`: the input hash index.
+const HASHES_DIR: &str = "hashes";
+
+/// A file whose mtime or ctime is less than this old when it is hashed is not recorded.
+const RACY_WINDOW: std::time::Duration = std::time::Duration::from_secs(1);
+
+/// What identifies one version of a file: an index entry is used only while all of it matches.
+#[derive(Debug, Clone, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+struct FileStamp {
+    path: String,
+    dev: u64,
+    ino: u64,
+    size: u64,
+    mtime_ns: i128,
+    ctime_ns: i128,
+}
+
+impl FileStamp {
+    /// The stamp of `file` now; `None` where the platform has no inode numbers.
+    #[cfg(unix)]
+    fn of(file: &Path) -> Result<Option<FileStamp>> {
+        use std::os::unix::fs::MetadataExt;
+        let abs = std::path::absolute(file).map_err(|e| DatasetError::io(file, e))?;
+        let m = std::fs::metadata(&abs).map_err(|e| DatasetError::io(file, e))?;
+        let ns = |s: i64, n: i64| i128::from(s) * 1_000_000_000 + i128::from(n);
+        Ok(Some(FileStamp {
+            path: abs.to_string_lossy().into_owned(),
+            dev: m.dev(),
+            ino: m.ino(),
+            size: m.len(),
+            mtime_ns: ns(m.mtime(), m.mtime_nsec()),
+            ctime_ns: ns(m.ctime(), m.ctime_nsec()),
+        }))
+    }
+
+    #[cfg(not(unix))]
+    fn of(_file: &Path) -> Result<Option<FileStamp>> {
+        Ok(None)
+    }
+
+    /// Neither time is within `window` of now (or in the future).
+    fn settled(&self, window: std::time::Duration) -> bool {
+        let now = std::time::SystemTime::now()
+            .duration_since(std::time::UNIX_EPOCH)
+            .map_or(0, |d| d.as_nanos() as i128);
+        let newest = self.mtime_ns.max(self.ctime_ns);
+        now - newest >= window.as_nanos() as i128
+    }
+}
+
+/// One entry of the input hash index.
+#[derive(Debug, Clone, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+struct HashEntry {
+    stamp: FileStamp,
+    sha256: String,
+}
 
 /// The cache directory of one dataset.
 #[derive(Debug, Clone, PartialEq, Eq)]
@@ -106,6 +175,7 @@ impl Cache {
         cache.adopt_legacy_parts(out)?;
         create_dir_all(&cache.parts_dir())?;
         remove_stale_temp_files(&cache.parts_dir())?;
+        remove_stale_temp_files(&cache.hashes_dir())?;
         Ok(cache)
     }
 
@@ -116,6 +186,59 @@ impl Cache {
     /// `CACHE/parts`.
     pub fn parts_dir(&self) -> PathBuf {
         self.root.join(PARTS_DIR)
+    }
+
+    /// `CACHE/hashes`, the input hash index (created when the first entry is written).
+    pub fn hashes_dir(&self) -> PathBuf {
+        self.root.join(HASHES_DIR)
+    }
+
+    /// The input `path` (a file or a rosbag2 folder) recorded as given: its SHA-256 as
+    /// [`super::sha256_path`] computes it, each file's hash taken from the index when the file is
+    /// unchanged (see the module docs), hashed (and recorded) otherwise.
+    pub fn source_info(&self, path: &Path) -> Result<SourceInfo> {
+        let (sha256, size_bytes) =
+            sha256_path_with(path, &mut |file| self.file_hash(file, RACY_WINDOW))?;
+        Ok(SourceInfo {
+            path: path.to_string_lossy().into_owned(),
+            sha256,
+            size_bytes,
+        })
+    }
+
+    /// One file's SHA-256 and size, from the index or hashed; `racy`: see [`RACY_WINDOW`].
+    fn file_hash(&self, file: &Path, racy: std::time::Duration) -> Result<(String, u64)> {
+        let Some(stamp) = FileStamp::of(file)? else {
+            return sha256_file(file);
+        };
+        let entry_path = self.hashes_dir().join(format!(
+            "{}.json",
+            &super::provenance::config_hash(&stamp.path)[..32]
+        ));
+        let recorded = std::fs::read(&entry_path)
+            .ok()
+            .and_then(|b| serde_json::from_slice::<HashEntry>(&b).ok());
+        if let Some(e) = recorded
+            && e.stamp == stamp
+        {
+            return Ok((e.sha256, stamp.size));
+        }
+        let (sha256, size) = sha256_file(file)?;
+        // Recorded only if the file did not change while it was read and has settled.
+        if size == stamp.size
+            && FileStamp::of(file)?.as_ref() == Some(&stamp)
+            && stamp.settled(racy)
+        {
+            let entry = HashEntry {
+                stamp,
+                sha256: sha256.clone(),
+            };
+            let bytes = serde_json::to_vec(&entry)
+                .map_err(|e| DatasetError::json(entry_path.clone(), e))?;
+            create_dir_all(&self.hashes_dir())?;
+            write_atomic(&entry_path, &bytes)?;
+        }
+        Ok((sha256, size))
     }
 
     /// Where finalize builds the new dataset.
@@ -229,6 +352,64 @@ fn same_filesystem(_out: &Path, _cache: &Path) -> Result<()> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    fn scratch(name: &str) -> PathBuf {
+        let dir = std::env::temp_dir().join(format!("canopy-cache-{name}-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        std::fs::create_dir_all(&dir).unwrap();
+        dir
+    }
+
+    /// A recorded hash is used while the file's stamp matches (seen here through an entry
+    /// rewritten to a wrong hash), and a changed file is hashed again.
+    #[test]
+    fn the_hash_index_is_used_only_for_an_unchanged_file() {
+        let dir = scratch("index");
+        let cache = Cache::open(&dir.join("ds"), None).unwrap();
+        let bag = dir.join("bag.mcap");
+        std::fs::write(&bag, b"abc").unwrap();
+        let abc = "ba7816bf8f01cfea414140de5dae2223b00361a396177a9cb410ff61f20015ad";
+        let zero = std::time::Duration::ZERO;
+        assert_eq!(cache.file_hash(&bag, zero).unwrap(), (abc.to_string(), 3));
+        let entries: Vec<PathBuf> = std::fs::read_dir(cache.hashes_dir())
+            .unwrap()
+            .map(|e| e.unwrap().path())
+            .collect();
+        assert_eq!(entries.len(), 1);
+        let text = std::fs::read_to_string(&entries[0]).unwrap();
+        let forged = "f".repeat(64);
+        std::fs::write(&entries[0], text.replace(abc, &forged)).unwrap();
+        assert_eq!(cache.file_hash(&bag, zero).unwrap(), (forged, 3));
+        // New contents, same size: the mtime / ctime differ, so it is hashed again.
+        std::thread::sleep(std::time::Duration::from_millis(20));
+        std::fs::write(&bag, b"abd").unwrap();
+        let abd = super::super::provenance::config_hash("abd");
+        assert_eq!(cache.file_hash(&bag, zero).unwrap(), (abd.clone(), 3));
+        // A folder (a rosbag2 bag) combines its files' hashes as sha256_path does.
+        let folder = dir.join("rosbag2");
+        std::fs::create_dir_all(&folder).unwrap();
+        std::fs::write(folder.join("metadata.yaml"), b"x").unwrap();
+        std::fs::copy(&bag, folder.join("bag_0.mcap")).unwrap();
+        assert_eq!(
+            cache.source_info(&folder).unwrap(),
+            SourceInfo::from_path(&folder).unwrap()
+        );
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    /// A file written a moment ago is hashed but not recorded (it could still change within
+    /// the same timestamp tick).
+    #[test]
+    fn a_fresh_file_is_not_recorded() {
+        let dir = scratch("racy");
+        let cache = Cache::open(&dir.join("ds"), None).unwrap();
+        let bag = dir.join("bag.db3");
+        std::fs::write(&bag, b"abc").unwrap();
+        let (sha, size) = cache.file_hash(&bag, RACY_WINDOW).unwrap();
+        assert_eq!((sha, size), super::super::sha256_path(&bag).unwrap());
+        assert!(!cache.hashes_dir().exists());
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
 
     #[test]
     fn the_default_cache_is_a_sibling_named_after_the_dataset() {

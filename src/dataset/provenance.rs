@@ -89,6 +89,16 @@ pub fn config_hash(config_text: &str) -> String {
 /// A directory (a rosbag2 folder) hashes the sorted list of its regular files, one line
 /// `relative/path \0 size \0 sha256 \n` each, recursively; its size is the files' total.
 pub fn sha256_path(path: &Path) -> Result<(String, u64)> {
+    sha256_path_with(path, &mut sha256_file)
+}
+
+/// [`sha256_path`], with each regular file's SHA-256 and size from `file_hash` (the cache's
+/// index of earlier hashes, [`super::Cache::source_info`]): the same result whenever
+/// `file_hash` gives each file's true hash.
+pub fn sha256_path_with(
+    path: &Path,
+    file_hash: &mut dyn FnMut(&Path) -> Result<(String, u64)>,
+) -> Result<(String, u64)> {
     let meta = std::fs::metadata(path).map_err(|e| DatasetError::io(path, e))?;
     if meta.is_dir() {
         let mut files = Vec::new();
@@ -97,7 +107,7 @@ pub fn sha256_path(path: &Path) -> Result<(String, u64)> {
         let mut h = Sha256::new();
         let mut total: u64 = 0;
         for rel in files {
-            let (sha, size) = sha256_file(&path.join(&rel))?;
+            let (sha, size) = file_hash(&path.join(&rel))?;
             total = total.saturating_add(size);
             h.update(rel.as_bytes());
             h.update(b"\0");
@@ -108,7 +118,7 @@ pub fn sha256_path(path: &Path) -> Result<(String, u64)> {
         }
         Ok((hex::encode(&h.finalize()), total))
     } else {
-        sha256_file(path)
+        file_hash(path)
     }
 }
 
@@ -132,7 +142,8 @@ pub fn size_of_path(path: &Path) -> Result<u64> {
     Ok(total)
 }
 
-fn sha256_file(path: &Path) -> Result<(String, u64)> {
+/// Lowercase hex SHA-256 and size of one file's contents.
+pub(super) fn sha256_file(path: &Path) -> Result<(String, u64)> {
     let mut f = File::open(path).map_err(|e| DatasetError::io(path, e))?;
     let mut h = Sha256::new();
     let mut buf = vec![0u8; 1 << 20];

@@ -249,7 +249,8 @@ struct Input<'a> {
 /// Converts one bag into its part (or finds it); returns its recorded source on success.
 fn convert_one(input: &Input, run: &Run) -> Result<(SourceInfo, BagStatus), IngestError> {
     let path = input.path;
-    let mut source = SourceInfo::from_path(path)?;
+    // The hash index in the cache spares a no-op re-run the input's SHA-256 (issue 13 item 2).
+    let mut source = run.cache.source_info(path)?;
     source.path.clone_from(&input.name);
     let key = PartKey::of(&source, run.prov)?;
     if part_exists(run.cache, &key)? {

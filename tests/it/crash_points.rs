@@ -117,10 +117,13 @@ fn check_rerun(stage: &Stage, case: &Path, new: &Tree, what: &str) {
     assert!(tree(&case.join("out")) == *new, "{what}: re-run differs");
     let left = leftovers(case);
     assert!(left.is_empty(), "{what}: left behind {left:?}");
-    let cache: Vec<String> = std::fs::read_dir(case.join("out.cache"))
+    let mut cache: Vec<String> = std::fs::read_dir(case.join("out.cache"))
         .unwrap()
         .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
         .collect();
+    cache.sort();
+    // `hashes`: ingest's input hash index (canon's inputs are datasets: it has none).
+    cache.retain(|name| name != "hashes");
     assert_eq!(cache, vec!["parts".to_string()], "{what}");
     let tmp = std::fs::read_dir(case.join("tmp")).unwrap().count();
     assert_eq!(tmp, 0, "{what}: temp folder not cleaned");
