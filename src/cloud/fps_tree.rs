@@ -15,11 +15,13 @@
 //!
 //! Correctness does not depend on how points are grouped (boxes are the points' exact bounds), so
 //! the grouping is chosen for speed: points sorted by a 24-bit Morton code
-//! ([`morton_order`]), cut into leaves of `LEAF` consecutive points stored as structure-of-arrays, and an
+//! ([`crate::geometry::morton::morton_order`]), cut into leaves of `LEAF` consecutive points stored as structure-of-arrays, and an
 //! implicit complete binary tree over the leaves (node i has children 2i and 2i + 1).
 
 use super::fps::FpsStats;
-use crate::geometry::morton::morton_order;
+use std::cell::RefCell;
+
+use crate::geometry::morton::{MortonScratch, morton_order_into};
 
 /// Leaf size: small enough to prune finely, large enough that box tests stay cheap.
 const LEAF: usize = 64;
@@ -56,6 +58,10 @@ struct Tree {
     idx: Vec<u32>,
     min_d: Vec<f64>,
     lower: LowerFn,
+    morton: MortonScratch,
+    /// `apply_pick`'s visit order and stack.
+    visit: Vec<usize>,
+    stack: Vec<usize>,
 }
 
 /// `m = min(m, dist2(q, p))` over a leaf's points (SoA slices of one length).
@@ -95,57 +101,79 @@ fn pick_lower() -> LowerFn {
     lower_generic
 }
 
-/// Builds the tree. The caller guarantees 1 <= points.len() <= u32::MAX and finite coordinates.
-fn build(points: &[[f32; 3]]) -> Tree {
-    let order = morton_order(points);
-    let n = points.len();
-    let (mut xs, mut ys, mut zs) = (
-        Vec::with_capacity(n),
-        Vec::with_capacity(n),
-        Vec::with_capacity(n),
-    );
-    for &i in &order {
-        let p = points[i as usize];
-        xs.push(p[0]);
-        ys.push(p[1]);
-        zs.push(p[2]);
+impl Tree {
+    fn empty() -> Tree {
+        Tree {
+            nodes: Vec::new(),
+            first_leaf: 1,
+            xs: Vec::new(),
+            ys: Vec::new(),
+            zs: Vec::new(),
+            idx: Vec::new(),
+            min_d: Vec::new(),
+            lower: lower_generic,
+            morton: MortonScratch::default(),
+            visit: Vec::new(),
+            stack: Vec::new(),
+        }
     }
-    let n_leaves = n.div_ceil(LEAF);
-    let first_leaf = n_leaves.next_power_of_two();
-    let mut nodes = vec![Node::EMPTY; 2 * first_leaf];
-    for (leaf, node) in nodes[first_leaf..first_leaf + n_leaves]
-        .iter_mut()
-        .enumerate()
-    {
-        let (s, e) = (leaf * LEAF, ((leaf + 1) * LEAF).min(n));
-        for k in s..e {
-            let c = [xs[k], ys[k], zs[k]].map(f64::from);
-            for (a, &v) in c.iter().enumerate() {
-                node.lo[a] = node.lo[a].min(v);
-                node.hi[a] = node.hi[a].max(v);
+
+    /// Builds the tree over `points` in this tree's buffers (reused: see [`TREE`]). The caller
+    /// guarantees 1 <= points.len() <= u32::MAX and finite coordinates.
+    fn build(&mut self, points: &[[f32; 3]]) {
+        morton_order_into(points, &mut self.morton, &mut self.idx);
+        let n = points.len();
+        let (xs, ys, zs) = (&mut self.xs, &mut self.ys, &mut self.zs);
+        for v in [&mut *xs, &mut *ys, &mut *zs] {
+            v.clear();
+        }
+        for &i in &self.idx {
+            let p = points[i as usize];
+            xs.push(p[0]);
+            ys.push(p[1]);
+            zs.push(p[2]);
+        }
+        let n_leaves = n.div_ceil(LEAF);
+        let first_leaf = n_leaves.next_power_of_two();
+        let nodes = &mut self.nodes;
+        nodes.clear();
+        nodes.resize(2 * first_leaf, Node::EMPTY);
+        for (leaf, node) in nodes[first_leaf..first_leaf + n_leaves]
+            .iter_mut()
+            .enumerate()
+        {
+            let (s, e) = (leaf * LEAF, ((leaf + 1) * LEAF).min(n));
+            for k in s..e {
+                let c = [xs[k], ys[k], zs[k]].map(f64::from);
+                for (a, &v) in c.iter().enumerate() {
+                    node.lo[a] = node.lo[a].min(v);
+                    node.hi[a] = node.hi[a].max(v);
+                }
             }
+            node.max = f64::INFINITY;
         }
-        node.max = f64::INFINITY;
-    }
-    for id in (1..first_leaf).rev() {
-        let (l, r) = (nodes[2 * id], nodes[2 * id + 1]);
-        let node = &mut nodes[id];
-        for a in 0..3 {
-            node.lo[a] = l.lo[a].min(r.lo[a]);
-            node.hi[a] = l.hi[a].max(r.hi[a]);
+        for id in (1..first_leaf).rev() {
+            let (l, r) = (nodes[2 * id], nodes[2 * id + 1]);
+            let node = &mut nodes[id];
+            for a in 0..3 {
+                node.lo[a] = l.lo[a].min(r.lo[a]);
+                node.hi[a] = l.hi[a].max(r.hi[a]);
+            }
+            node.max = l.max.max(r.max);
         }
-        node.max = l.max.max(r.max);
+        self.first_leaf = first_leaf;
+        self.min_d.clear();
+        self.min_d.resize(n, f64::INFINITY);
+        self.lower = pick_lower();
     }
-    Tree {
-        nodes,
-        first_leaf,
-        xs,
-        ys,
-        zs,
-        idx: order,
-        min_d: vec![f64::INFINITY; n],
-        lower: pick_lower(),
-    }
+}
+
+thread_local! {
+    /// The tree of the cloud being sampled, its buffers reused from call to call (issue 13
+    /// item 2: ingest samples every frame, and fresh cloud-sized buffers cost page faults).
+    /// Every buffer is rebuilt from the points by `build`, so nothing carries over but capacity:
+    /// about 45 bytes a point of the largest cloud this thread sampled.
+    static TREE: RefCell<Tree> = RefCell::new(Tree::empty());
 }
 
 /// Squared distance from p to the box, with the operations of `geometry::dist2` (see module doc).
@@ -249,13 +277,22 @@ impl Tree {
 
 /// Runs the fast FPS; arguments were checked by `fps::check_args`.
 pub(crate) fn run(points: &[[f32; 3]], n: usize, start: usize) -> (Vec<u32>, FpsStats) {
+    TREE.with_borrow_mut(|tree| {
+        tree.build(points);
+        run_on(tree, n, start)
+    })
+}
+
+fn run_on(tree: &mut Tree, n: usize, start: usize) -> (Vec<u32>, FpsStats) {
     let mut stats = FpsStats::default();
-    let mut tree = build(points);
     let mut picks = Vec::with_capacity(n);
     let Some(mut pos) = tree.idx.iter().position(|&i| i as usize == start) else {
         return (picks, stats); // unreachable: start < points.len() is checked
     };
-    let (mut order, mut stack) = (Vec::new(), Vec::new());
+    let (mut order, mut stack) = (
+        std::mem::take(&mut tree.visit),
+        std::mem::take(&mut tree.stack),
+    );
     loop {
         picks.push(tree.idx[pos]);
         if picks.len() == n {
@@ -268,5 +305,6 @@ pub(crate) fn run(points: &[[f32; 3]], n: usize, start: usize) -> (Vec<u32>, Fps
         }
         pos = root.arg_pos as usize;
     }
+    (tree.visit, tree.stack) = (order, stack);
     (picks, stats)
 }

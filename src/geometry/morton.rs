@@ -52,9 +52,29 @@ fn bounds(points: &[[f32; 3]]) -> ([f32; 3], [f32; 3]) {
     out
 }
 
+/// The buffers of [`morton_order_into`], kept by a caller that orders many clouds (the FPS of
+/// every ingest frame) so that no cloud-sized buffer is allocated per call.
+#[derive(Debug, Default)]
+pub(crate) struct MortonScratch {
+    keys: Vec<u64>,
+    tmp: Vec<u64>,
+    count: Vec<usize>,
+}
+
 /// Point order by Morton code of the points quantized over their bounding box; equal codes keep
 /// index order (stable LSD radix sort). Any order is correct; this one makes leaves compact.
 pub(crate) fn morton_order(points: &[[f32; 3]]) -> Vec<u32> {
+    let mut order = Vec::new();
+    morton_order_into(points, &mut MortonScratch::default(), &mut order);
+    order
+}
+
+/// [`morton_order`] into `order` (cleared first), with reused buffers.
+pub(crate) fn morton_order_into(
+    points: &[[f32; 3]],
+    scratch: &mut MortonScratch,
+    order: &mut Vec<u32>,
+) {
     let (lo, hi) = bounds(points);
     let cells = ((1u32 << MORTON_BITS) - 1) as f32;
     // f32 is plenty for a cell number; extents are finite differences of finite values.
@@ -66,41 +86,44 @@ pub(crate) fn morton_order(points: &[[f32; 3]]) -> Vec<u32> {
             0.0
         }
     });
+    let MortonScratch { keys, tmp, count } = scratch;
     // (code << 32) | index: sorting by the code digits only keeps equal codes in index order.
-    let mut keys: Vec<u64> = points
-        .iter()
-        .enumerate()
-        .map(|(i, p)| {
-            // `as u8` saturates (NaN -> 0): any value gives a valid cell, rounding is harmless.
-            let q = [0, 1, 2].map(|a| SPREAD[((p[a] - lo[a]) * scale[a]) as u8 as usize]);
-            let code = q[0] | (q[1] << 1) | (q[2] << 2);
-            (u64::from(code) << 32) | i as u64
-        })
-        .collect();
-    let mut tmp = vec![0u64; keys.len()];
+    keys.clear();
+    keys.extend(points.iter().enumerate().map(|(i, p)| {
+        // `as u8` saturates (NaN -> 0): any value gives a valid cell, rounding is harmless.
+        // Spelled out per axis: `[0, 1, 2].map(..)` here was not inlined (4% of an ingest run,
+        // issue 13); the same cells either way.
+        let cell = |a: usize| SPREAD[((p[a] - lo[a]) * scale[a]) as u8 as usize];
+        let code = cell(0) | (cell(1) << 1) | (cell(2) << 2);
+        (u64::from(code) << 32) | i as u64
+    }));
+    tmp.clear();
+    tmp.resize(keys.len(), 0);
     let digit_bits = if keys.len() < SMALL_DIGITS_BELOW {
         DIGIT_BITS_SMALL
     } else {
         DIGIT_BITS_LARGE
     };
     let buckets = 1usize << digit_bits;
-    let mut count = vec![0usize; buckets + 1];
+    count.clear();
+    count.resize(buckets + 1, 0);
     for pass in 0..(3 * MORTON_BITS).div_ceil(digit_bits) {
         let shift = 32 + pass * digit_bits;
         let digit = |k: u64| ((k >> shift) as usize) & (buckets - 1);
         count.fill(0);
-        for &k in &keys {
+        for &k in keys.iter() {
             count[digit(k) + 1] += 1;
         }
         for b in 0..buckets {
             count[b + 1] += count[b];
         }
-        for &k in &keys {
+        for &k in keys.iter() {
             let d = digit(k);
             tmp[count[d]] = k;
             count[d] += 1;
         }
-        std::mem::swap(&mut keys, &mut tmp);
+        std::mem::swap(keys, tmp);
     }
-    keys.into_iter().map(|k| k as u32).collect()
+    order.clear();
+    order.extend(keys.iter().map(|&k| k as u32));
 }
