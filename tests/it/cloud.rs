@@ -3,9 +3,10 @@
 use std::path::PathBuf;
 
 use canopy::cloud::{
-    CameraPoints, CloudError, CropBox, Deprojector, Depth, DepthRange, Extrinsic, FpsConfig,
-    FrameSampler, Intrinsics, PadPolicy, crop_and_sample, deproject, fps, fps_reference,
-    fps_reference_with_stats, fps_with_stats, pad_cyclic, sample_indices, transform_and_crop,
+    CameraPoints, CloudError, CropBox, CroppedCloud, Deprojector, Depth, DepthRange, Extrinsic,
+    FpsConfig, FrameSampler, Intrinsics, PadPolicy, crop_and_sample, deproject,
+    deproject_and_crop_into, fps, fps_reference, fps_reference_with_stats, fps_with_stats,
+    pad_cyclic, sample_indices, transform_and_crop,
 };
 use canopy::geometry::dist2;
 use rand::{RngExt, SeedableRng};
@@ -837,4 +838,120 @@ fn real_frame_sampler_end_to_end() {
         (few, 10, few + 10)
     );
     assert_eq!(padded.pixel[few..], padded.pixel[..10]);
+}
+
+/// An Image's byte rows: `w x h` samples of `bytes(i)` each, `pad` bytes after every row but the
+/// last (as a driver that pads rows and omits the last row's padding writes them).
+fn image_rows(w: usize, h: usize, pad: usize, bytes: impl Fn(usize) -> Vec<u8>) -> Vec<u8> {
+    let mut out = Vec::new();
+    for v in 0..h {
+        for u in 0..w {
+            out.extend(bytes(v * w + u));
+        }
+        if v + 1 < h {
+            out.extend(std::iter::repeat_n(0xab, pad));
+        }
+    }
+    out
+}
+
+/// Depth read in place from an Image's byte rows (padded or not, either byte order, 16UC1 and
+/// 32FC1) deprojects to exactly the packed buffer's points, and the one-pass crop keeps exactly
+/// what deproject + transform_and_crop keep, in the same order (issue 13 item 2).
+#[test]
+fn depth_rows_and_the_one_pass_crop_equal_the_two_step_chain() {
+    let mut rng = ChaCha8Rng::seed_from_u64(13);
+    let (w, h) = (37usize, 23usize);
+    let k = Intrinsics::new(w as u32, h as u32, 30.0, 31.0, 18.2, 11.7).unwrap();
+    let d = Deprojector::new(k, DepthRange::new(0.3, 2.5).unwrap()).unwrap();
+    let raw: Vec<u16> = (0..w * h)
+        .map(|_| {
+            if rng.random_range(0..8) == 0 {
+                0
+            } else {
+                rng.random_range(100..3000)
+            }
+        })
+        .collect();
+    let metres: Vec<f32> = raw
+        .iter()
+        .map(|&r| {
+            if r % 7 == 0 {
+                f32::NAN
+            } else {
+                f32::from(r) / 1000.0
+            }
+        })
+        .collect();
+    let (c, s) = (30f64.to_radians().cos(), 30f64.to_radians().sin());
+    let ext = Extrinsic::new(
+        [[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]],
+        [0.1, -0.2, 0.3],
+    )
+    .unwrap();
+    let bbox = CropBox::new([-0.5, -0.4, 0.4], [0.6, 0.5, 2.0]).unwrap();
+    let check = |rows: Depth<'_>, packed: &CameraPoints| {
+        assert_eq!(d.deproject(rows).unwrap(), *packed);
+        let mut one = CroppedCloud::default();
+        deproject_and_crop_into(&d, rows, &ext, &bbox, &mut one).unwrap();
+        let two = transform_and_crop(packed, &ext, &bbox).unwrap();
+        assert!(!two.is_empty() && two.len() < packed.len(), "{}", two.len());
+        assert_eq!(one, two);
+    };
+    let packed_u16 = d
+        .deproject(Depth::U16 {
+            data: &raw,
+            depth_scale: 1000.0,
+        })
+        .unwrap();
+    let packed_f32 = d.deproject(Depth::F32(&metres)).unwrap();
+    for big_endian in [false, true] {
+        for pad in [0, 3] {
+            let bytes = image_rows(w, h, pad, |i| {
+                let v = raw[i];
+                (if big_endian {
+                    v.to_be_bytes()
+                } else {
+                    v.to_le_bytes()
+                })
+                .to_vec()
+            });
+            let rows = Depth::U16Rows {
+                rows: &bytes,
+                step: 2 * w + pad,
+                big_endian,
+                depth_scale: 1000.0,
+            };
+            check(rows, &packed_u16);
+            let bytes = image_rows(w, h, pad, |i| {
+                let v = metres[i];
+                (if big_endian {
+                    v.to_be_bytes()
+                } else {
+                    v.to_le_bytes()
+                })
+                .to_vec()
+            });
+            let rows = Depth::F32Rows {
+                rows: &bytes,
+                step: 4 * w + pad,
+                big_endian,
+            };
+            check(rows, &packed_f32);
+        }
+    }
+    // Rows that cannot hold the image: an error, never a short cloud.
+    let short = vec![0u8; 2 * w * h - 1];
+    for step in [2 * w, 2 * w - 1] {
+        let e = d.deproject(Depth::U16Rows {
+            rows: &short,
+            step,
+            big_endian: false,
+            depth_scale: 1000.0,
+        });
+        assert!(
+            matches!(e, Err(CloudError::DepthRowsTooShort { .. })),
+            "{e:?}"
+        );
+    }
 }
