@@ -29,7 +29,8 @@ struct Args {
     /// Remove cached parts that are not of these inputs under this config (after finalizing).
     #[arg(long)]
     prune: bool,
-    /// Bags converted in parallel (default: one per core).
+    /// Threads (default: one per core): bags converted in parallel, and with fewer bags than
+    /// jobs, each bag's frames sampled on jobs / bags threads.
     #[arg(long, short)]
     jobs: Option<usize>,
     /// Convert only shard i of n (inputs balanced by size) and leave its manifest in the cache;

@@ -58,7 +58,8 @@ pub struct BagOutcome {
 
 #[derive(Debug, Clone, PartialEq, Eq, Default)]
 pub struct IngestOptions {
-    /// Bags converted at the same time.
+    /// Threads: bags converted at the same time, and when there are fewer bags than that,
+    /// each bag's frames sampled on `jobs / bags` threads ([`run_ingest`]).
     pub jobs: usize,
     /// Only the inputs of shard `index` of `n` (`--shard index/n`, balanced by size,
     /// [`crate::dataset::shards`]); the shard then writes its manifest and does not finalize.
@@ -377,6 +378,12 @@ pub fn run_ingest(
         }
     };
     let bags = inputs;
+    // `jobs` threads in all (`--jobs`, default one per core): `min(jobs, bags)` bags at a time,
+    // each bag's frames sampled on `jobs / bags at a time` of them (issue 13 item 2), so that
+    // one long bag uses every core and a batch of many bags does not oversubscribe them.
+    let jobs = options.jobs.max(1);
+    let in_flight = jobs.min(bags.len().max(1));
+    let plan = plan.with_frame_workers(jobs / in_flight);
     let run = Run {
         plan: &plan,
         pipeline,
@@ -389,7 +396,7 @@ pub fn run_ingest(
     let mut results: Vec<(usize, Option<SourceInfo>, BagOutcome)> = Vec::with_capacity(bags.len());
     std::thread::scope(|scope| {
         let mut workers = Vec::new();
-        for _ in 0..options.jobs.max(1).min(bags.len().max(1)) {
+        for _ in 0..in_flight {
             workers.push(scope.spawn(|| {
                 let mut mine = Vec::new();
                 loop {

@@ -234,6 +234,7 @@ impl IngestPlan {
             &sampler,
             cfg.depth_scale,
             &wanted,
+            self.frame_workers(),
             |slot, result| {
                 on_frame();
                 let (Some(s), Some(w)) = (states.get(slot), wanted.get(slot)) else {

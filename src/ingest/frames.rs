@@ -7,10 +7,11 @@
 //! ticks, each as soon as every earlier one has (issue 12 item 5: nothing here grows with the
 //! bag).
 
-use std::collections::{BTreeMap, HashMap};
+use std::collections::{BTreeMap, HashMap, HashSet};
 use std::path::Path;
 
 use super::IngestError;
+use super::pool::map_in_order;
 use super::roles::{At, Kind, Roles};
 use crate::bag::{Bag, RawMessage};
 use crate::cloud::{CloudError, Depth, Extrinsic, FrameSampler, SampledCloud};
@@ -280,8 +281,107 @@ impl<F: FnMut(usize, FrameResult) -> Result<(), IngestError>> InOrder<F> {
     }
 }
 
+/// One message pass 2 reads, as handed to a worker.
+enum Job {
+    /// A chosen depth message and its slot in `wanted`.
+    Depth { slot: usize, m: RawMessage },
+    /// A colour message some chosen frame names.
+    Color { index: usize, m: RawMessage },
+    /// The bag could not be read further.
+    Failed(IngestError),
+}
+
+/// What a worker made of one [`Job`]: the part of a frame's work that depends on its message
+/// alone (decode, deproject, crop, FPS; a colour image decoded), so that it can run on any
+/// thread while the reading thread joins the results in bag order.
+enum Done {
+    Depth {
+        slot: usize,
+        cloud: Result<Sampled, IngestError>,
+    },
+    Color {
+        index: usize,
+        frame: Result<ColorFrame, IngestError>,
+    },
+    Failed(IngestError),
+}
+
+/// A depth frame's cloud, or why it has none under the `drop` policy.
+enum Sampled {
+    Cloud(SampledCloud),
+    TooFewPoints { valid: usize, needed: usize },
+}
+
+/// What pass 2 needs of the bag to work on one message (shared by the workers).
+struct FrameWork<'a> {
+    path: &'a Path,
+    roles: &'a Roles,
+    sampler: &'a FrameSampler,
+    depth_scale: f64,
+    wanted: &'a [Wanted],
+    size: (u32, u32),
+}
+
+impl FrameWork<'_> {
+    fn run(&self, job: Job) -> Done {
+        match job {
+            Job::Depth { slot, m } => Done::Depth {
+                slot,
+                cloud: self.sample(slot, &m),
+            },
+            Job::Color { index, m } => {
+                let frame = match self.roles.color.as_ref() {
+                    Some(role) => {
+                        let at = At {
+                            path: self.path,
+                            role,
+                            index: m.topic_index,
+                        };
+                        decode_color_frame(m, &at, self.size)
+                    }
+                    // Colour jobs are made only for the colour role's topic.
+                    None => Ok(ColorFrame::Raw(m.data)),
+                };
+                Done::Color { index, frame }
+            }
+            Job::Failed(e) => Done::Failed(e),
+        }
+    }
+
+    /// Decodes, deprojects, crops and samples the depth message of `wanted[slot]`.
+    fn sample(&self, slot: usize, m: &RawMessage) -> Result<Sampled, IngestError> {
+        let at = At {
+            path: self.path,
+            role: &self.roles.depth,
+            index: m.topic_index,
+        };
+        let depth = decode_depth_frame(m, &at, self.size)?;
+        let d = depth.as_depth(self.depth_scale);
+        let Some(w) = self.wanted.get(slot) else {
+            return Err(at.value("no chosen frame for this depth message"));
+        };
+        match self.sampler.sample_with(d, &w.extrinsic) {
+            Ok(c) => Ok(Sampled::Cloud(c)),
+            Err(CloudError::TooFewPoints { valid, needed }) => {
+                Ok(Sampled::TooFewPoints { valid, needed })
+            }
+            Err(source) => Err(IngestError::Cloud {
+                path: self.path.to_path_buf(),
+                topic: self.roles.depth.name.clone(),
+                index: m.topic_index,
+                source: Box::new(source),
+            }),
+        }
+    }
+}
+
 /// Decodes and samples every wanted frame; hands each result to `emit` with its index in
 /// `wanted`, in that order (one call per wanted frame: a progress count too).
+///
+/// The per-message work runs on `workers` threads (one: this thread alone) while this thread
+/// reads the bag (`pool::map_in_order`); the results are joined here in bag order, so the
+/// frames, their order and the first error are the same for any number of workers.
+#[allow(clippy::too_many_arguments)]
 pub fn sample_frames(
     bag: &Bag,
     path: &Path,
@@ -289,6 +389,7 @@ pub fn sample_frames(
     sampler: &FrameSampler,
     depth_scale: f64,
     wanted: &[Wanted],
+    workers: usize,
     emit: impl FnMut(usize, FrameResult) -> Result<(), IngestError>,
 ) -> Result<(), IngestError> {
     let mut results = InOrder {
@@ -301,6 +402,9 @@ pub fn sample_frames(
         .enumerate()
         .map(|(i, w)| (w.depth, i))
         .collect();
+    // Every colour message some frame names; whether one is still needed when its turn comes
+    // is the join's to say (`ColorJoin::needs`), as the reader runs ahead of the join.
+    let colors: HashSet<usize> = wanted.iter().filter_map(|w| w.color).collect();
     let mut join = ColorJoin::new(wanted);
     let mut topics = vec![roles.depth.topic];
     topics.extend(roles.color.iter().map(|c| c.topic));
@@ -308,69 +412,82 @@ pub fn sample_frames(
         let i = sampler.deprojector().intrinsics();
         (i.width, i.height)
     };
-    for m in bag.messages_of(&topics) {
-        let m = m?;
+    let work = FrameWork {
+        path,
+        roles,
+        sampler,
+        depth_scale,
+        wanted,
+        size,
+    };
+    let jobs = bag.messages_of(&topics).filter_map(|m| {
+        let m = match m {
+            Ok(m) => m,
+            Err(e) => return Some(Job::Failed(e.into())),
+        };
         let index = m.topic_index as usize;
         if m.topic == roles.depth.topic {
-            let Some(&slot) = by_depth.get(&index) else {
-                continue;
-            };
-            let at = At {
-                path,
-                role: &roles.depth,
-                index: m.topic_index,
-            };
-            let depth = decode_depth_frame(&m, &at, size)?;
-            let d = depth.as_depth(depth_scale);
-            let w = &wanted[slot];
-            let cloud = match sampler.sample_with(d, &w.extrinsic) {
-                Ok(c) => c,
-                Err(CloudError::TooFewPoints { valid, needed }) => {
-                    results.put(slot, FrameResult::TooFewPoints { valid, needed })?;
-                    if let Some(c) = w.color {
-                        join.release(c);
-                    }
-                    continue;
-                }
-                Err(source) => {
-                    return Err(IngestError::Cloud {
-                        path: path.to_path_buf(),
-                        topic: roles.depth.name.clone(),
-                        index: m.topic_index,
-                        source: Box::new(source),
-                    });
-                }
-            };
-            let result = match (w.color, roles.color.as_ref()) {
-                (Some(c), Some(role)) => {
-                    let color_at = At {
-                        path,
-                        role,
-                        index: c as u64,
-                    };
-                    join.cloud(slot, c, cloud, &color_at)?
-                }
-                _ => Some(FrameResult::Cloud {
-                    cloud,
-                    colors: None,
-                }),
-            };
-            if let Some(r) = result {
-                results.put(slot, r)?;
-            }
-        } else if let Some(role) = roles.color.as_ref() {
-            if !join.needs(index) {
-                continue;
-            }
-            let at = At {
-                path,
-                role,
-                index: m.topic_index,
-            };
-            let img = decode_color_frame(m, &at, size)?;
-            join.image(index, img, &at, &mut results)?;
+            let slot = *by_depth.get(&index)?;
+            Some(Job::Depth { slot, m })
+        } else {
+            colors.contains(&index).then_some(Job::Color { index, m })
         }
-    }
+    });
+    map_in_order(
+        workers,
+        jobs,
+        |job| work.run(job),
+        |done| match done {
+            Done::Failed(e) => Err(e),
+            Done::Depth { slot, cloud } => {
+                let Some(w) = wanted.get(slot) else {
+                    return Ok(());
+                };
+                let cloud = match cloud? {
+                    Sampled::Cloud(c) => c,
+                    Sampled::TooFewPoints { valid, needed } => {
+                        results.put(slot, FrameResult::TooFewPoints { valid, needed })?;
+                        if let Some(c) = w.color {
+                            join.release(c);
+                        }
+                        return Ok(());
+                    }
+                };
+                let result = match (w.color, roles.color.as_ref()) {
+                    (Some(c), Some(role)) => {
+                        let color_at = At {
+                            path,
+                            role,
+                            index: c as u64,
+                        };
+                        join.cloud(slot, c, cloud, &color_at)?
+                    }
+                    _ => Some(FrameResult::Cloud {
+                        cloud,
+                        colors: None,
+                    }),
+                };
+                match result {
+                    Some(r) => results.put(slot, r),
+                    None => Ok(()),
+                }
+            }
+            Done::Color { index, frame } => {
+                let Some(role) = roles.color.as_ref() else {
+                    return Ok(());
+                };
+                if !join.needs(index) {
+                    return Ok(());
+                }
+                let at = At {
+                    path,
+                    role,
+                    index: index as u64,
+                };
+                join.image(index, frame?, &at, &mut results)
+            }
+        },
+    )?;
     match wanted.get(results.next) {
         None => Ok(()),
         Some(w) => Err(IngestError::Value {

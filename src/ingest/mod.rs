@@ -11,6 +11,7 @@ mod error;
 mod frames;
 mod join;
 mod plan;
+mod pool;
 mod roles;
 mod scan;
 mod stamps;

@@ -31,6 +31,9 @@ pub struct IngestPlan {
     crop: CropBox,
     fps: FpsConfig,
     pub(crate) extrinsic: ExtrinsicSource,
+    /// Threads that sample one bag's frames (1: the reading thread alone); see
+    /// [`IngestPlan::with_frame_workers`].
+    frame_workers: usize,
 }
 
 fn bad(key: &str, message: impl Into<String>) -> IngestError {
@@ -116,7 +119,21 @@ impl IngestPlan {
                 pad: cfg.too_few_points,
             },
             extrinsic,
+            frame_workers: 1,
         })
+    }
+
+    /// The plan with each bag's frames decoded and sampled on `workers` threads while the
+    /// bag is read (issue 13 item 2; 0 counts as 1). The frames, their order and the errors
+    /// are the same for any number; a batch sets it from `--jobs` (`run_ingest`).
+    pub fn with_frame_workers(mut self, workers: usize) -> IngestPlan {
+        self.frame_workers = workers.max(1);
+        self
+    }
+
+    /// Threads that sample one bag's frames.
+    pub fn frame_workers(&self) -> usize {
+        self.frame_workers
     }
 
     /// The `[ingest]` section the plan was made from.

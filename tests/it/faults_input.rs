@@ -1179,3 +1179,71 @@ fn a_damaged_canon_input_costs_only_its_episode() {
     assert_eq!((s.computed, s.skipped, s.episodes), (1, 1, 2));
     std::fs::remove_dir_all(&dir).unwrap();
 }
+
+/// One bag's frames sampled on 1, 2 and 3 threads (`--jobs` with one bag: jobs / bags frame
+/// workers, issue 13 item 2) give the same dataset byte for byte, and on a bag with nine bad
+/// depth frames the same error: the first bad frame's, although a worker may finish a later one
+/// first.
+#[test]
+fn frame_workers_change_no_byte_and_no_error() {
+    let dir = temp_dir("faults", "frame-workers");
+    let good = dir.join("good.mcap");
+    std::fs::copy(repo("data_samples/bags/episode_001.mcap"), &good).unwrap();
+    let broken = dir.join("bad_frames.mcap");
+    rewrite(
+        &good,
+        &broken,
+        |topic, k, data| match (topic == DEPTH, k) {
+            (true, 17) => Edit::Replace(data[..data.len() / 2].to_vec()),
+            (true, 18..=25) => Edit::Replace(flat_depth(data, "mono8", &[0])),
+            _ => Edit::Keep,
+        },
+        &[],
+    );
+    let mut first: Option<(crate::support::Tree, String)> = None;
+    for jobs in [1, 2, 3] {
+        let opts = IngestOptions {
+            jobs,
+            ..IngestOptions::default()
+        };
+        let out = dir.join(format!("out-{jobs}"));
+        let s = run_ingest(
+            std::slice::from_ref(&good),
+            &sample_pipeline(),
+            &out,
+            &opts,
+            &NoProgress,
+        )
+        .unwrap();
+        assert_eq!((s.failed(), s.episodes), (0, 1), "{:?}", s.outcomes);
+        let bad = run_ingest(
+            std::slice::from_ref(&broken),
+            &sample_pipeline(),
+            &dir.join(format!("bad-{jobs}")),
+            &opts,
+            &NoProgress,
+        )
+        .unwrap();
+        let BagStatus::Failed(e) = &outcome(&bad, "bad_frames.mcap").status else {
+            panic!("{:?}", bad.outcomes)
+        };
+        assert!(
+            e.contains(&format!("message 17 of topic {DEPTH}")) && e.contains("exceeds the"),
+            "{jobs} jobs: {e}"
+        );
+        let got = (crate::support::tree(&out), e.clone());
+        assert!(
+            got.0.keys().any(|p| p.starts_with("data")),
+            "{:?}",
+            got.0.keys()
+        );
+        match &first {
+            None => first = Some(got),
+            Some(want) => {
+                assert!(want.0 == got.0, "{jobs} jobs: the dataset differs");
+                assert_eq!(want.1, got.1, "{jobs} jobs");
+            }
+        }
+    }
+    std::fs::remove_dir_all(&dir).unwrap();
+}
