@@ -206,22 +206,57 @@ impl Cache {
         })
     }
 
+    /// [`Cache::source_info`] when the index knows every file of `path` unchanged (nothing is
+    /// hashed), else `None`: a batch then hashes beside pass 1 (issue 13 item 2).
+    pub fn indexed_source_info(&self, path: &Path) -> Result<Option<SourceInfo>> {
+        let mut missed = false;
+        let (sha256, size_bytes) = sha256_path_with(path, &mut |file| {
+            Ok(match FileStamp::of(file)? {
+                Some(stamp) => match self.recorded_hash(&stamp) {
+                    Some(sha) => (sha, stamp.size),
+                    None => {
+                        missed = true;
+                        (String::new(), 0)
+                    }
+                },
+                None => {
+                    missed = true;
+                    (String::new(), 0)
+                }
+            })
+        })?;
+        Ok((!missed).then(|| SourceInfo {
+            path: path.to_string_lossy().into_owned(),
+            sha256,
+            size_bytes,
+        }))
+    }
+
+    /// The index's entry of a file stamped `stamp`.
+    fn hash_entry_path(&self, stamp: &FileStamp) -> PathBuf {
+        self.hashes_dir().join(format!(
+            "{}.json",
+            &super::provenance::config_hash(&stamp.path)[..32]
+        ))
+    }
+
+    /// The SHA-256 the index records for a file stamped `stamp`, if it is that file unchanged.
+    fn recorded_hash(&self, stamp: &FileStamp) -> Option<String> {
+        std::fs::read(self.hash_entry_path(stamp))
+            .ok()
+            .and_then(|b| serde_json::from_slice::<HashEntry>(&b).ok())
+            .filter(|e| e.stamp == *stamp)
+            .map(|e| e.sha256)
+    }
+
     /// One file's SHA-256 and size, from the index or hashed; `racy`: see [`RACY_WINDOW`].
     fn file_hash(&self, file: &Path, racy: std::time::Duration) -> Result<(String, u64)> {
         let Some(stamp) = FileStamp::of(file)? else {
             return sha256_file(file);
         };
-        let entry_path = self.hashes_dir().join(format!(
-            "{}.json",
-            &super::provenance::config_hash(&stamp.path)[..32]
-        ));
-        let recorded = std::fs::read(&entry_path)
-            .ok()
-            .and_then(|b| serde_json::from_slice::<HashEntry>(&b).ok());
-        if let Some(e) = recorded
-            && e.stamp == stamp
-        {
-            return Ok((e.sha256, stamp.size));
+        let entry_path = self.hash_entry_path(&stamp);
+        if let Some(sha256) = self.recorded_hash(&stamp) {
+            return Ok((sha256, stamp.size));
         }
         let (sha256, size) = sha256_file(file)?;
         // Recorded only if the file did not change while it was read and has settled.

@@ -251,7 +251,22 @@ struct Input<'a> {
 fn convert_one(input: &Input, run: &Run) -> Result<(SourceInfo, BagStatus), IngestError> {
     let path = input.path;
     // The hash index in the cache spares a no-op re-run the input's SHA-256 (issue 13 item 2).
-    let mut source = run.cache.source_info(path)?;
+    // Not indexed, and with threads to spare (one bag on several cores), the hash runs beside
+    // pass 1, which a bag whose part exists then did for nothing; errors come in the order one
+    // thread would meet them (the hash's, the part's, the bag's).
+    let (mut source, prepared) = match run.cache.indexed_source_info(path)? {
+        Some(s) => (s, None),
+        None if run.plan.frame_workers() > 1 => {
+            let (hashed, prepared) = std::thread::scope(|scope| {
+                let hash = scope.spawn(|| run.cache.source_info(path));
+                let prepared = run.plan.prepare_bag(path);
+                (hash.join(), prepared)
+            });
+            let hashed = hashed.unwrap_or_else(|payload| std::panic::resume_unwind(payload));
+            (hashed?, Some(prepared))
+        }
+        None => (run.cache.source_info(path)?, None),
+    };
     source.path.clone_from(&input.name);
     let key = PartKey::of(&source, run.prov)?;
     if part_exists(run.cache, &key)? {
@@ -267,11 +282,11 @@ fn convert_one(input: &Input, run: &Run) -> Result<(SourceInfo, BagStatus), Inge
         &run.pipeline.ingest.task,
         &source,
     )?;
-    let ep = run.plan.stream_bag(
-        path,
-        || run.progress.frame_done(path),
-        |f| Ok(part.push(f)?),
-    )?;
+    let prepared = match prepared {
+        Some(p) => p?,
+        None => run.plan.prepare_bag(path)?,
+    };
+    let ep = prepared.stream(|| run.progress.frame_done(path), |f| Ok(part.push(f)?))?;
     if ep.frames == 0 {
         let dropped = ep.drops.describe();
         return Err(IngestError::NoFrames {

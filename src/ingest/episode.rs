@@ -183,9 +183,18 @@ impl IngestPlan {
     pub fn stream_bag(
         &self,
         path: &Path,
-        mut on_frame: impl FnMut(),
-        mut sink: impl FnMut(FrameRecord) -> Result<(), IngestError>,
+        on_frame: impl FnMut(),
+        sink: impl FnMut(FrameRecord) -> Result<(), IngestError>,
     ) -> Result<StreamedEpisode, IngestError> {
+        self.prepare_bag(path)?.stream(on_frame, sink)
+    }
+
+    /// Everything before pass 2: open the bag, resolve its roles, pass 1, its camera, the
+    /// ticks and each tick's inputs (a batch runs this beside the input's hash, `batch`).
+    pub(crate) fn prepare_bag<'p>(
+        &'p self,
+        path: &'p Path,
+    ) -> Result<PreparedBag<'p>, IngestError> {
         let cfg = self.config();
         let bag = crate::bag::open(path)?;
         let roles = Roles::resolve(&bag, path, cfg)?;
@@ -222,39 +231,19 @@ impl IngestPlan {
                 },
             }
         }
-        let mut actions = Actions {
-            control: cfg.control,
-            pending: None,
-            frames: 0,
-        };
-        sample_frames(
-            &bag,
+        Ok(PreparedBag {
+            plan: self,
             path,
-            &roles,
-            &sampler,
-            cfg.depth_scale,
-            &wanted,
-            self.frame_workers(),
-            |slot, result| {
-                on_frame();
-                let (Some(s), Some(w)) = (states.get(slot), wanted.get(slot)) else {
-                    return Ok(());
-                };
-                match keep_cloud(s, w, result, &roles.depth.name, &mut drops) {
-                    Some(kept) => actions.push(kept, &mut sink),
-                    None => Ok(()),
-                }
-            },
-        )?;
-        let frames = actions.finish(&mut drops, &mut sink)?;
-        Ok(StreamedEpisode {
-            frames,
+            bag,
+            roles,
+            sampler,
+            wanted,
+            states,
+            drops,
+            warnings,
             ticks_with_frame: ticks.frames.len() as u64,
             empty_ticks: ticks.empty_ticks,
             superseded_frames: ticks.superseded_frames,
-            drops,
-            warnings,
-            recovered: bag.layout() == Layout::Rosbag2WithoutMetadata,
         })
     }
 
@@ -312,6 +301,82 @@ impl IngestPlan {
             extrinsic,
         };
         Ok((state, wanted))
+    }
+}
+
+/// One bag after pass 1: what pass 2 reads and what each chosen frame's record is made of.
+pub(crate) struct PreparedBag<'p> {
+    plan: &'p IngestPlan,
+    path: &'p Path,
+    bag: crate::bag::Bag,
+    roles: Roles,
+    sampler: crate::cloud::FrameSampler,
+    wanted: Vec<Wanted>,
+    states: Vec<TickState>,
+    drops: DropCounts,
+    warnings: Vec<String>,
+    ticks_with_frame: u64,
+    empty_ticks: u64,
+    superseded_frames: u64,
+}
+
+impl PreparedBag<'_> {
+    /// Pass 2 and the actions: each finished frame to `sink` in frame order; `on_frame` is
+    /// called for every depth frame decoded.
+    pub(crate) fn stream(
+        self,
+        mut on_frame: impl FnMut(),
+        mut sink: impl FnMut(FrameRecord) -> Result<(), IngestError>,
+    ) -> Result<StreamedEpisode, IngestError> {
+        let PreparedBag {
+            plan,
+            path,
+            bag,
+            roles,
+            sampler,
+            wanted,
+            states,
+            mut drops,
+            warnings,
+            ticks_with_frame,
+            empty_ticks,
+            superseded_frames,
+        } = self;
+        let cfg = plan.config();
+        let mut actions = Actions {
+            control: cfg.control,
+            pending: None,
+            frames: 0,
+        };
+        sample_frames(
+            &bag,
+            path,
+            &roles,
+            &sampler,
+            cfg.depth_scale,
+            &wanted,
+            plan.frame_workers(),
+            |slot, result| {
+                on_frame();
+                let (Some(s), Some(w)) = (states.get(slot), wanted.get(slot)) else {
+                    return Ok(());
+                };
+                match keep_cloud(s, w, result, &roles.depth.name, &mut drops) {
+                    Some(kept) => actions.push(kept, &mut sink),
+                    None => Ok(()),
+                }
+            },
+        )?;
+        let frames = actions.finish(&mut drops, &mut sink)?;
+        Ok(StreamedEpisode {
+            frames,
+            ticks_with_frame,
+            empty_ticks,
+            superseded_frames,
+            drops,
+            warnings,
+            recovered: bag.layout() == Layout::Rosbag2WithoutMetadata,
+        })
     }
 }
 

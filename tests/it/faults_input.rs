@@ -1245,5 +1245,31 @@ fn frame_workers_change_no_byte_and_no_error() {
             }
         }
     }
+    // A re-run skips the bag whether the hash index knows it or, touched, it is hashed again
+    // beside pass 1 (frame workers to spare): its part exists either way.
+    let opts = IngestOptions {
+        jobs: 3,
+        ..IngestOptions::default()
+    };
+    for touch in [false, true] {
+        if touch {
+            let later = std::time::SystemTime::now() + std::time::Duration::from_secs(5);
+            let f = std::fs::File::options().append(true).open(&good).unwrap();
+            f.set_modified(later).unwrap();
+        }
+        let s = run_ingest(
+            std::slice::from_ref(&good),
+            &sample_pipeline(),
+            &dir.join("out-3"),
+            &opts,
+            &NoProgress,
+        )
+        .unwrap();
+        assert!(
+            matches!(s.outcomes[0].status, BagStatus::Skipped),
+            "touched {touch}: {:?}",
+            s.outcomes
+        );
+    }
     std::fs::remove_dir_all(&dir).unwrap();
 }
