@@ -10,7 +10,7 @@
 use std::path::Path;
 
 use super::IngestError;
-use super::frames::{FrameResult, Wanted, sample_frames};
+use super::frames::{FrameResult, FrameWork, Wanted, sample_frames};
 use super::plan::{ExtrinsicSource, IngestPlan, extrinsic_of};
 use super::roles::Roles;
 use super::scan::{Scan, scan};
@@ -350,11 +350,7 @@ impl PreparedBag<'_> {
         };
         sample_frames(
             &bag,
-            path,
-            &roles,
-            &sampler,
-            cfg.depth_scale,
-            &wanted,
+            &FrameWork::new(path, &roles, &sampler, cfg.depth_scale, &wanted),
             plan.frame_workers(),
             |slot, result| {
                 on_frame();

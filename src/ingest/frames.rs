@@ -313,7 +313,7 @@ enum Sampled {
 }
 
 /// What pass 2 needs of the bag to work on one message (shared by the workers).
-struct FrameWork<'a> {
+pub struct FrameWork<'a> {
     path: &'a Path,
     roles: &'a Roles,
     sampler: &'a FrameSampler,
@@ -322,7 +322,27 @@ struct FrameWork<'a> {
     size: (u32, u32),
 }
 
-impl FrameWork<'_> {
+impl<'a> FrameWork<'a> {
+    /// The bag's decoding and sampling settings: its roles, sampler, depth scale and the
+    /// chosen frames.
+    pub fn new(
+        path: &'a Path,
+        roles: &'a Roles,
+        sampler: &'a FrameSampler,
+        depth_scale: f64,
+        wanted: &'a [Wanted],
+    ) -> FrameWork<'a> {
+        let i = sampler.deprojector().intrinsics();
+        FrameWork {
+            path,
+            roles,
+            sampler,
+            depth_scale,
+            wanted,
+            size: (i.width, i.height),
+        }
+    }
+
     fn run(&self, job: Job) -> Done {
         match job {
             Job::Depth { slot, m } => Done::Depth {
@@ -381,17 +401,13 @@ impl FrameWork<'_> {
 /// The per-message work runs on `workers` threads (one: this thread alone) while this thread
 /// reads the bag (`pool::map_in_order`); the results are joined here in bag order, so the
 /// frames, their order and the first error are the same for any number of workers.
-#[allow(clippy::too_many_arguments)]
 pub fn sample_frames(
     bag: &Bag,
-    path: &Path,
-    roles: &Roles,
-    sampler: &FrameSampler,
-    depth_scale: f64,
-    wanted: &[Wanted],
+    work: &FrameWork<'_>,
     workers: usize,
     emit: impl FnMut(usize, FrameResult) -> Result<(), IngestError>,
 ) -> Result<(), IngestError> {
+    let (path, roles, wanted) = (work.path, work.roles, work.wanted);
     let mut results = InOrder {
         next: 0,
         done: BTreeMap::new(),
@@ -408,18 +424,6 @@ pub fn sample_frames(
     let mut join = ColorJoin::new(wanted);
     let mut topics = vec![roles.depth.topic];
     topics.extend(roles.color.iter().map(|c| c.topic));
-    let size = {
-        let i = sampler.deprojector().intrinsics();
-        (i.width, i.height)
-    };
-    let work = FrameWork {
-        path,
-        roles,
-        sampler,
-        depth_scale,
-        wanted,
-        size,
-    };
     let jobs = bag.messages_of(&topics).filter_map(|m| {
         let m = match m {
             Ok(m) => m,
