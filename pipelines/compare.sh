@@ -56,13 +56,11 @@ for v in $VARIANTS; do
   for layout in seen novel; do
     "$BIN/canopy-canon" --pipeline "$p" -o "$d/canonical-$layout" "$OUT/clouds/$layout" --quiet
   done
-  t0=$(date +%s)
   if [ -f "$d/run/run.json" ]; then
     "$BIN/canopy-train" --resume "$d/run" --quiet
   else
     "$BIN/canopy-train" --pipeline "$p" -o "$d/run" "$d/canonical-seen" --quiet
   fi
-  echo "$(( $(date +%s) - t0 ))" > "$d/train_seconds"
   for tr in se3 so2; do
     "$BIN/canopy-eval" "$d/run" "$d/canonical-seen" --episodes val --transform "$tr" \
       --pipeline "$p" -o "$d/seen-$tr.json" --quiet
@@ -89,8 +87,11 @@ for v in variants:
     s, n = seen["overall"], novel["overall"]
     keys = ("position_error_mm", "rotation_error_deg")
     grow = [n[k] / s[k] if s[k] else None for k in keys]
-    with open(f"{out}/{name}/train_seconds") as f:
-        secs = f.read().strip()
+    # The run's own training time (metrics.csv `elapsed_s` of its last step: a resumed run
+    # counts every part, a finished one is not re-timed).
+    with open(f"{out}/{name}/run/metrics.csv") as f:
+        last = f.read().strip().splitlines()[-1].split(",")
+    secs = f"{float(last[5]):.0f}"
     r = lambda e: ", ".join(fmt(e["ratio"][k], 2) for k in keys)
     print(f"| {name} | {fmt(s[keys[0]])} / {fmt(s[keys[1]])} | {fmt(n[keys[0]])} / {fmt(n[keys[1]])} "
           f"| {', '.join(fmt(g, 2) for g in grow)} | {r(seen)} | {r(novel)} | {r(so2)} | {secs} |")
