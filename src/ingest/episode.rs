@@ -27,16 +27,12 @@ use crate::sync::{
 use crate::tf::TfBuffer;
 
 /// What one bag gave, its frames held (for tests and small bags; a batch streams them,
-/// [`IngestPlan::stream_bag`]). The other fields are [`StreamedEpisode`]'s.
+/// [`IngestPlan::stream_bag`]).
 #[derive(Debug, Clone)]
 pub struct IngestedEpisode {
     pub frames: Vec<FrameRecord>,
-    pub ticks_with_frame: u64,
-    pub empty_ticks: u64,
-    pub superseded_frames: u64,
-    pub drops: DropCounts,
-    pub warnings: Vec<String>,
-    pub recovered: bool,
+    /// Everything else the bag gave (`summary.frames` = `frames.len()`).
+    pub summary: StreamedEpisode,
 }
 
 /// What one bag gave besides its frames, which went to a sink.
@@ -163,19 +159,11 @@ impl IngestPlan {
         on_frame: impl FnMut(),
     ) -> Result<IngestedEpisode, IngestError> {
         let mut frames = Vec::new();
-        let s = self.stream_bag(path, on_frame, |f| {
+        let summary = self.stream_bag(path, on_frame, |f| {
             frames.push(f);
             Ok(())
         })?;
-        Ok(IngestedEpisode {
-            frames,
-            ticks_with_frame: s.ticks_with_frame,
-            empty_ticks: s.empty_ticks,
-            superseded_frames: s.superseded_frames,
-            drops: s.drops,
-            warnings: s.warnings,
-            recovered: s.recovered,
-        })
+        Ok(IngestedEpisode { frames, summary })
     }
 
     /// Ingests one bag against this plan, handing each finished frame to `sink` in frame

@@ -167,7 +167,7 @@ fn real_frames_equal_the_open3d_reference() {
             folder.frames.len(),
             "{folder_name}: frame count"
         );
-        assert_eq!(ep.drops.total(), 0);
+        assert_eq!(ep.summary.drops.total(), 0);
         for (i, frame) in ep.frames.iter().enumerate() {
             let name = frame_name(folder_name, &folder, i);
             let r = reference(&name);
@@ -527,11 +527,11 @@ fn relative_actions_compose_to_the_next_state() {
     .unwrap();
     assert_eq!(
         ep.frames.len() as u64,
-        ep.ticks_with_frame - 1,
+        ep.summary.ticks_with_frame - 1,
         "{:?}",
-        ep.drops
+        ep.summary.drops
     );
-    assert_eq!(ep.drops.total(), 1, "only the last frame");
+    assert_eq!(ep.summary.drops.total(), 1, "only the last frame");
     for w in ep.frames.windows(2) {
         let (a, b) = (&w[0], &w[1]);
         assert_eq!(a.action.len(), 7);
