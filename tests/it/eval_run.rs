@@ -192,7 +192,11 @@ fn a_pca_so3_run_is_invariant_under_se3_and_the_identity_is_exact() {
 
     // eval.json: the result itself, with the keys.
     let text = std::fs::read_to_string(&out).unwrap();
-    let back: EvalResult = serde_json::from_str(&text).unwrap();
+    let mut back: EvalResult = serde_json::from_str(&text).unwrap();
+    // serde_json parses floats to within one ulp, not always to the same bits: the wall time
+    // is compared that way, everything else exactly.
+    assert!((back.seconds - r.seconds).abs() <= 1e-12 * r.seconds.max(1.0));
+    back.seconds = r.seconds;
     assert_eq!(back, r);
     let v: serde_json::Value = serde_json::from_str(&text).unwrap();
     let keys = [
