@@ -43,14 +43,19 @@ pub fn so3_equivariance(
     for cloud in clouds {
         let frame = est.estimate_one(cloud)?;
         for _ in 0..motions {
+            // Drawn for a flagged cloud too, so the motions of the others do not depend on it.
             let g = random_se3(rng, MAX_TRANSLATION_M);
+            if frame.flags != 0 {
+                flagged += 1;
+                continue;
+            }
             let motion = CanonicalFrame {
                 rotation: g.rotation,
                 translation: g.translation,
                 flags: 0,
             };
             let moved = est.estimate_one(&points_to_base(&motion, cloud))?;
-            if frame.flags != 0 || moved.flags != 0 {
+            if moved.flags != 0 {
                 flagged += 1;
                 continue;
             }
