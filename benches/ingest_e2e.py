@@ -342,6 +342,53 @@ def span(v):
     return f"{statistics.median(v):.2f} ({min(v):.2f}-{max(v):.2f})"
 
 
+def two_core_rows(results):
+    """canopy on one bag, all cores against one core (issue 13 target: >= 1.7x on two cores)."""
+    lines = ["## canopy on one bag: all cores against one core", "",
+             "The same canopy runs as above (each bag is one process on one bag); ratio = one-core "
+             "median / all-core median, and min / min beside it.", "",
+             "| bag | cache | one core s | all cores s | ratio of medians | ratio of minima |",
+             "|---|---|---|---|---|---|"]
+    for r in results:
+        for cache in ("warm", "cold"):
+            one = r["times"][("one core", cache)][0]["canopy"]
+            all_ = r["times"][("all cores", cache)][0]["canopy"]
+            lines.append(f"| {r['name']} | {cache} | {span(one)} | {span(all_)} | "
+                         f"{statistics.median(one) / statistics.median(all_):.2f}x | "
+                         f"{min(one) / min(all_):.2f}x |")
+    return lines + [""]
+
+
+def target_rows(results, fps_rows):
+    """Issue 13's targets, each with the figure measured above (warm cache)."""
+    by_name = {r["name"]: r for r in results}
+
+    def med(name, cores, tool="canopy"):
+        return statistics.median(by_name[name]["times"][(cores, "warm")][0][tool])
+
+    raw, hz30 = "real 10 Hz, MCAP, uncompressed", "real 30 Hz, MCAP, uncompressed"
+    lines = ["## Targets (issue 13, warm cache)", "", "| target | measured | met |", "|---|---|---|"]
+    if raw in by_name:
+        ratio = med(raw, "one core", "peer") / med(raw, "one core")
+        ms = 1000 * med(raw, "one core") / by_name[raw]["frames"]
+        lines.append(f"| one core, >= 20x the reference's frames/s, {raw} | {ratio:.1f}x "
+                     f"({ms:.1f} ms a frame, whole process) | {'yes' if ratio >= 20 else 'no'} |")
+        two = med(raw, "one core") / med(raw, "all cores")
+        lines.append(f"| two cores on one bag >= 1.7x one core, {raw} | {two:.2f}x | "
+                     f"{'yes' if two >= 1.7 else 'no'} |")
+    if hz30 in by_name:
+        s_gb = med(hz30, "one core") / (by_name[hz30]["size"] / 1e9)
+        lines.append(f"| one core, <= 5 s per GB, {hz30} | {s_gb:.1f} s/GB | "
+                     f"{'yes' if s_gb <= 5 else 'no'} |")
+    if fps_rows:
+        row = next((x for x in fps_rows if x.startswith("| 150,000 ")), None)
+        if row:
+            ms = float(row.split("|")[2])
+            lines.append(f"| exact FPS, 256 of 150k points, <= 3 ms | {ms:.2f} ms | "
+                         f"{'yes' if ms <= 3 else 'no'} |")
+    return lines + [""]
+
+
 def write_report(args, reps, results, fps_rows, load_start, load_end, elapsed):
     now = datetime.datetime.now(datetime.timezone.utc).strftime("%Y-%m-%d %H:%M UTC")
     mode = "--quick" if args.quick else "default"
@@ -404,6 +451,8 @@ def write_report(args, reps, results, fps_rows, load_start, load_end, elapsed):
                     f"| {p / gb:.1f} | {rss['canopy']:.0f} / {rss['peer']:.0f} "
                     f"| {span(times['peer_inner'])} |")
             lines.append("")
+    lines += two_core_rows(results)
+    lines += target_rows(results, fps_rows)
     if fps_rows:
         lines += ["## FPS alone", "",
                   "256 of K points, best of runs, one process each (`cargo bench --bench fps`, "

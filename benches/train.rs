@@ -29,9 +29,10 @@
 //!
 //! CPU time is the whole process's (`/proc/self/stat`, 10 ms ticks): the machine may be shared,
 //! and the CPU-time ratio is the one that survives load; wall time is what a user waits.
-//! `GLIBC_TUNABLES=glibc.malloc.hugetlb=1` (glibc >= 2.35) backs the step's large tensors with
-//! transparent huge pages: the step allocates ~11 GB of fresh tensors, and without it the page
-//! faults of those allocations are a third of its CPU time (README "Training speed").
+//! The step allocates ~11 GB of tensors; the bench declares canopy's block cache as its global
+//! allocator, as canopy-train does (freed large blocks reused, huge pages; src/block_cache.rs).
+//! `TRAIN_BENCH_ALLOC=system` runs it on glibc's malloc instead, where every large tensor is a
+//! fresh mmap and its page faults are two thirds of the encoder's time (README "Training speed").
 
 use std::process::Command;
 use std::time::Instant;
@@ -47,6 +48,11 @@ use canopy::model::policy_net::{
 use canopy::model::tensors::read_f32;
 use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
+
+// As canopy-train: freed tensor buffers reused (src/block_cache.rs); `TRAIN_BENCH_ALLOC=system`
+// measures without it (glibc's malloc, every large tensor a fresh mmap).
+#[global_allocator]
+static ALLOC: canopy::block_cache::BlockCache = canopy::block_cache::BlockCache;
 
 const B: usize = 32;
 const TO: usize = 2;
@@ -92,12 +98,21 @@ fn best(rounds: usize, mut f: impl FnMut() -> Result<(), Error>) -> Result<Time,
         wall: f64::INFINITY,
         cpu: f64::INFINITY,
     };
+    let (mapped0, _) = canopy::block_cache::traffic();
     for _ in 0..rounds {
         let (w0, c0) = (Instant::now(), process_cpu_s());
         f()?;
         t.wall = t.wall.min(w0.elapsed().as_secs_f64());
         t.cpu = t.cpu.min(process_cpu_s() - c0);
     }
+    let (mapped, unmapped) = canopy::block_cache::traffic();
+    println!(
+        "  block cache: {:.2} GB mapped fresh per timed round ({:.2} GB mapped, {:.2} GB returned \
+         in all so far)",
+        (mapped - mapped0) as f64 / 1e9 / rounds.max(1) as f64,
+        mapped as f64 / 1e9,
+        unmapped as f64 / 1e9
+    );
     Ok(t)
 }
 
@@ -331,6 +346,10 @@ fn official(rounds: usize) -> Result<Vec<(String, Time)>, String> {
 }
 
 fn main() -> Result<(), Error> {
+    let system_alloc = std::env::var("TRAIN_BENCH_ALLOC").is_ok_and(|v| v == "system");
+    if system_alloc {
+        canopy::block_cache::use_system_only();
+    }
     let rounds: usize = std::env::var("TRAIN_BENCH_ROUNDS")
         .ok()
         .and_then(|v| v.parse().ok())
@@ -338,6 +357,14 @@ fn main() -> Result<(), Error> {
     println!(
         "train step, B = {B}, To = {TO}, N = {N}, q = {Q}, A = {A}, H = {H}, official sizes; \
          best of {rounds}"
+    );
+    println!(
+        "allocator: {}",
+        if system_alloc {
+            "system (TRAIN_BENCH_ALLOC=system)"
+        } else {
+            "canopy's block cache"
+        }
     );
     println!(
         "GLIBC_TUNABLES={} RAYON_NUM_THREADS={} (threads used by burn-flex with its `rayon` \

@@ -8,6 +8,7 @@
 
 pub mod action;
 pub mod bag;
+pub mod block_cache;
 pub mod canon;
 pub mod cli;
 pub mod cloud;

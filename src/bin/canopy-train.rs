@@ -11,6 +11,10 @@ use canopy::model::device::DeviceChoice;
 use canopy::train::run::TrainOptions;
 use clap::Parser;
 
+// Freed tensor buffers are reused instead of returned to the kernel (src/block_cache.rs).
+#[global_allocator]
+static ALLOC: canopy::block_cache::BlockCache = canopy::block_cache::BlockCache;
+
 #[derive(Parser)]
 #[command(
     name = "canopy-train",

@@ -8,6 +8,10 @@ use canopy::cli::stages::run_stage;
 use canopy::cli::{Outcome, Stage};
 use clap::{Parser, Subcommand};
 
+// Freed tensor buffers are reused instead of returned to the kernel (src/block_cache.rs).
+#[global_allocator]
+static ALLOC: canopy::block_cache::BlockCache = canopy::block_cache::BlockCache;
+
 #[derive(Parser)]
 #[command(
     name = "canopy",

@@ -119,7 +119,7 @@ impl LinearNorm {
     }
 
     pub fn forward<const D: usize>(&self, x: Tensor<D>) -> Tensor<D> {
-        self.norm.forward(self.linear.forward(x))
+        self.norm.forward(linear_rows(&self.linear, x))
     }
 
     /// `<name>.0.*` (Linear) and `<name>.1.*` (LayerNorm).
@@ -464,7 +464,7 @@ impl StateMlp {
                 got: dims.to_vec(),
             });
         }
-        Ok(self.fc2.forward(relu(self.fc1.forward(state))))
+        Ok(linear_rows(&self.fc2, relu(linear_rows(&self.fc1, state))))
     }
 
     /// Sets every parameter from PyTorch-layout values named `prefix` + `0.weight`, `0.bias`,
@@ -479,6 +479,26 @@ impl StateMlp {
 
 /// A `Linear(d_in, d_out)` with PyTorch's default init (weight and bias uniform in
 /// `±1/sqrt(d_in)`), drawn in the PyTorch `[out, in]` order, stored as burn's `[in, out]`, f32.
+/// `linear` on `[.., d_in]` as one `[rows, d_in] × [d_in, d_out]` product, the leading dims
+/// folded into the rows. burn 0.22's `Dispatch` device does not forward `linear` to its
+/// autodiff backend: a Linear on a 3-D or 4-D tensor becomes a broadcast batched matmul
+/// (whenever burn's tiling policy keeps the batches, as it does for the encoder's `[B, N, q, C]`
+/// pairs), and that matmul's backward materializes one weight gradient per batch before summing
+/// them: `[B·N, 256, 512]` f32 = 8 GiB for `pre_block` at the official sizes. On 2-D input the
+/// weight gradient is the single product `xᵀ · grad`. Same function (the same sums, in the
+/// order gemm chooses).
+pub fn linear_rows<const D: usize>(linear: &Linear, x: Tensor<D>) -> Tensor<D> {
+    let mut dims = x.dims();
+    if D == 2 {
+        return linear.forward(x);
+    }
+    let d_in = dims[D - 1];
+    let rows = dims[..D - 1].iter().product();
+    let y = linear.forward(x.reshape([rows, d_in]));
+    dims[D - 1] = y.dims()[1];
+    y.reshape(dims)
+}
+
 fn init_linear(d_in: usize, d_out: usize, rng: &mut ChaCha8Rng, device: &Device) -> Linear {
     let bound = 1.0 / (d_in.max(1) as f64).sqrt();
     let mut draw = |n: usize| -> Vec<f32> {
