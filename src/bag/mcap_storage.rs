@@ -6,8 +6,9 @@
 //! counts. Streaming reads the file front to back through the mcap crate's incremental
 //! reader: memory follows the largest chunk, never the file size (no memory map).
 
-use super::BagError;
 use super::mcap_check::{check_record, check_summary};
+use super::stream::{HEAD_BYTES, Keep};
+use super::{BagError, compression};
 use mcap::records::Record;
 use mcap::sans_io::linear_reader::{LinearReadEvent, LinearReader, LinearReaderOptions};
 use mcap::sans_io::summary_reader::{SummaryReadEvent, SummaryReader, SummaryReaderOptions};
@@ -320,7 +321,12 @@ pub struct McapItem {
     pub topic: Option<std::sync::Arc<str>>,
     pub log_time: u64,
     pub publish_time: u64,
+    /// What `keep` asked for: empty for [`Keep::Nothing`], the first [`HEAD_BYTES`] for
+    /// [`Keep::Head`].
     pub data: Vec<u8>,
+    /// The message's whole length.
+    pub len: usize,
+    pub kept: Keep,
 }
 
 /// Why the stream of a file ended early.
@@ -343,18 +349,25 @@ pub struct McapStream {
 
 impl McapStream {
     /// The next message, an error (after which the file yields nothing more), or the end.
-    pub fn next_item(&mut self) -> Option<Result<McapItem, McapStreamError>> {
+    /// `keep` says, from a message's channel id, how much of its data to copy out.
+    pub fn next_item(
+        &mut self,
+        keep: &mut dyn FnMut(u16) -> Keep,
+    ) -> Option<Result<McapItem, McapStreamError>> {
         if self.done {
             return None;
         }
-        let item = self.next_inner();
+        let item = self.next_inner(keep);
         if !matches!(item, Some(Ok(_))) {
             self.done = true;
         }
         item
     }
 
-    fn next_inner(&mut self) -> Option<Result<McapItem, McapStreamError>> {
+    fn next_inner(
+        &mut self,
+        keep: &mut dyn FnMut(u16) -> Keep,
+    ) -> Option<Result<McapItem, McapStreamError>> {
         while let Some(event) = self.reader.next_event() {
             let (opcode, data) = match event {
                 Ok(LinearReadEvent::ReadRequest(need)) => {
@@ -375,12 +388,23 @@ impl McapStream {
                     self.topics.insert(ch.id, ch.topic.into());
                 }
                 Ok(Record::Message { header, data }) => {
+                    let kept = keep(header.channel_id);
+                    let len = data.len();
+                    let data = match kept {
+                        // Compressed data (sniffed, as the stream does) is kept whole.
+                        Keep::Whole => data.into_owned(),
+                        Keep::Head if compression::is_zstd(&data) => data.into_owned(),
+                        Keep::Head => data[..len.min(HEAD_BYTES)].to_vec(),
+                        Keep::Nothing => Vec::new(),
+                    };
                     return Some(Ok(McapItem {
                         channel_id: header.channel_id,
                         topic: self.topics.get(&header.channel_id).cloned(),
                         log_time: header.log_time,
                         publish_time: header.publish_time,
-                        data: data.into_owned(),
+                        data,
+                        len,
+                        kept,
                     }));
                 }
                 Ok(_) => {}

@@ -30,7 +30,7 @@ mod write_sqlite;
 pub use error::{BagError, MessageAt, message_of_topic};
 pub use info::{BagInfo, info};
 pub use open::open;
-pub use stream::Messages;
+pub use stream::{HEAD_BYTES, Keep, Messages, Selector};
 pub use temp::remove_stale as remove_stale_temp_dirs;
 pub use write_mcap::{McapCompression, McapWriter, McapWriterOptions};
 pub use write_sqlite::{Rosbag2Sqlite3Writer, Sqlite3WriterOptions};
@@ -63,8 +63,10 @@ pub struct RawMessage {
     pub log_time_ns: i64,
     /// Publish time from MCAP; `None` for sqlite3 storage, which does not store it.
     pub publish_time_ns: Option<i64>,
-    /// Decompressed message bytes.
+    /// Decompressed message bytes: all of them, or the first ones for a [`Keep::Head`] read.
     pub data: Vec<u8>,
+    /// The whole (decompressed) message's length in bytes.
+    pub len: usize,
     /// Index into [`Bag::files`].
     pub file: usize,
     /// Position of the message in this stream (0-based, over the topics read).
@@ -223,13 +225,21 @@ impl Bag {
 
     /// Every message, streaming (see the module docs for the order).
     pub fn messages(&self) -> Messages<'_> {
-        Messages::new(self, None)
+        Messages::new(self, None, None)
     }
 
     /// The messages of the given topics only (indices into [`Bag::topics`]); sqlite3 storage
     /// does not even read the other rows.
     pub fn messages_of(&self, topics: &[usize]) -> Messages<'_> {
-        Messages::new(self, Some(topics.iter().copied().collect()))
+        Messages::new(self, Some(topics.iter().copied().collect()), None)
+    }
+
+    /// The messages of `topics`, each read as far as `select` says (see [`Keep`]): ingest's
+    /// pass 1 takes only the headers of image messages, its pass 2 only the frames it samples.
+    /// Messages kept as [`Keep::Nothing`] are not yielded but keep their place: the other
+    /// messages' indices are those of [`Bag::messages_of`].
+    pub fn messages_selected(&self, topics: &[usize], select: Selector) -> Messages<'_> {
+        Messages::new(self, Some(topics.iter().copied().collect()), Some(select))
     }
 }
 

@@ -15,6 +15,7 @@
 
 use super::BagError;
 use super::compression;
+use super::stream::{HEAD_BYTES, Keep};
 use rusqlite::{Connection, OpenFlags};
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
@@ -190,14 +191,20 @@ impl SqliteFile {
         Some((min, max))
     }
 
-    /// Streams the file's messages ordered by (timestamp, id); `topic_ids` keeps only those.
-    pub fn stream(&self, zstd: ZstdMode, topic_ids: Option<Vec<i64>>) -> SqliteStream {
+    /// Streams the file's messages ordered by (timestamp, id); `topic_ids` keeps only those,
+    /// `plan` says how much of each row to read (all of every row without one).
+    pub fn stream(
+        &self,
+        zstd: ZstdMode,
+        topic_ids: Option<Vec<i64>>,
+        plan: Option<RowPlan>,
+    ) -> SqliteStream {
         // A few messages in flight: bounded memory, yet the worker can decompress ahead.
         let (tx, rx) = sync_channel(4);
         let target = self.target.clone();
         let spawned = std::thread::Builder::new()
             .name("canopy-bag-sqlite".into())
-            .spawn(move || worker(target, zstd, topic_ids, tx));
+            .spawn(move || worker(target, zstd, topic_ids, plan, tx));
         match spawned {
             Ok(handle) => SqliteStream {
                 rx: Some(rx),
@@ -287,15 +294,75 @@ pub enum SqliteItem {
         timestamp: i64,
         /// `Err` when decompression failed.
         data: std::io::Result<Vec<u8>>,
+        /// The whole message's length, when `data` may hold only its head.
+        len: Option<usize>,
     },
+    /// A row the plan keeps nothing of (its data never read).
+    Skipped { topic_id: i64 },
     /// The query failed; the file's stream ends here.
     Failed(rusqlite::Error),
+}
+
+/// Which rows a selective stream reads, and how far ([`super::Keep`]).
+pub struct RowPlan {
+    pub select: super::Selector,
+    /// Topic id -> bag topic.
+    pub topics: BTreeMap<i64, usize>,
+    /// Topic id -> index of its next row among the topic's messages (bag order).
+    pub next_index: BTreeMap<i64, u64>,
+}
+
+impl RowPlan {
+    fn keep(&mut self, topic_id: i64, zstd: ZstdMode) -> Keep {
+        let Some(&topic) = self.topics.get(&topic_id) else {
+            return Keep::Whole; // unknown topic: the stream reports it
+        };
+        let next = self.next_index.entry(topic_id).or_insert(0);
+        let index = *next;
+        *next += 1;
+        match (self.select)(topic, index) {
+            // A compressed message's first bytes are not its header's.
+            Keep::Head if zstd == ZstdMode::Always => Keep::Whole,
+            k => k,
+        }
+    }
+}
+
+/// The row's data as far as `keep` says, and the whole message's length, through SQLite's
+/// incremental blob I/O: only the pages read are loaded (a `SELECT data` loads the whole overflow
+/// chain of a 1.5 MB image row).
+fn read_row(
+    conn: &Connection,
+    rowid: i64,
+    keep: Keep,
+    zstd: ZstdMode,
+) -> rusqlite::Result<(std::io::Result<Vec<u8>>, usize)> {
+    let blob = conn.blob_open(rusqlite::MAIN_DB, "messages", "data", rowid, true)?;
+    let len = blob.len();
+    let first = if keep == Keep::Head {
+        len.min(HEAD_BYTES)
+    } else {
+        len
+    };
+    let mut data = vec![0u8; first];
+    blob.read_at_exact(&mut data, 0)?;
+    if !zstd.applies(&data) {
+        return Ok((Ok(data), len));
+    }
+    if first < len {
+        data.resize(len, 0);
+        blob.read_at_exact(&mut data[first..], first)?;
+    }
+    let data = compression::decompress_message(&data);
+    let len = data.as_ref().map_or(len, Vec::len);
+    Ok((data, len))
 }
 
 fn worker(
     target: OpenTarget,
     zstd: ZstdMode,
     topic_ids: Option<Vec<i64>>,
+    plan: Option<RowPlan>,
     tx: SyncSender<SqliteItem>,
 ) {
     let result = (|| -> rusqlite::Result<()> {
@@ -308,6 +375,9 @@ fn worker(
                 format!("WHERE topic_id IN ({})", list.join(","))
             }
         };
+        if let Some(plan) = plan {
+            return selected_rows(&conn, &filter, zstd, plan, &tx);
+        }
         let sql = format!(
             "SELECT topic_id, timestamp, data FROM messages {filter} ORDER BY timestamp, id"
         );
@@ -337,6 +407,7 @@ fn worker(
                 topic_id,
                 timestamp,
                 data,
+                len: None,
             };
             if tx.send(item).is_err() {
                 return Ok(()); // the consumer stopped listening
@@ -347,6 +418,54 @@ fn worker(
     if let Err(e) = result {
         let _ = tx.send(SqliteItem::Failed(e));
     }
+}
+
+/// The rows of a [`RowPlan`]: the query names rowids (and the data's type, which SQLite knows
+/// without loading the data); each row's data is then read as far as the plan says.
+fn selected_rows(
+    conn: &Connection,
+    filter: &str,
+    zstd: ZstdMode,
+    mut plan: RowPlan,
+    tx: &SyncSender<SqliteItem>,
+) -> rusqlite::Result<()> {
+    let sql = format!(
+        "SELECT rowid, topic_id, timestamp, typeof(data) FROM messages {filter} \
+         ORDER BY timestamp, id"
+    );
+    let mut stmt = conn.prepare(&sql)?;
+    let mut rows = stmt.query([])?;
+    while let Some(row) = rows.next()? {
+        let rowid: i64 = row.get(0)?;
+        let topic_id: i64 = row.get(1)?;
+        let timestamp: i64 = row.get(2)?;
+        let item = match plan.keep(topic_id, zstd) {
+            Keep::Nothing => SqliteItem::Skipped { topic_id },
+            keep => {
+                let (data, len) = match row.get_ref(3)?.as_str()? {
+                    "blob" | "text" => read_row(conn, rowid, keep, zstd)?,
+                    "null" => (Ok(Vec::new()), 0), // as the plain stream reads a NULL
+                    other => {
+                        let found = match other {
+                            "integer" => rusqlite::types::Type::Integer,
+                            _ => rusqlite::types::Type::Real,
+                        };
+                        return Err(rusqlite::Error::InvalidColumnType(3, "data".into(), found));
+                    }
+                };
+                SqliteItem::Row {
+                    topic_id,
+                    timestamp,
+                    data,
+                    len: Some(len),
+                }
+            }
+        };
+        if tx.send(item).is_err() {
+            return Ok(()); // the consumer stopped listening
+        }
+    }
+    Ok(())
 }
 
 /// The receiving end of a file's stream.

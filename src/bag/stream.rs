@@ -9,10 +9,30 @@
 //! change it, since a topic is either read whole or not at all.
 
 use super::mcap_storage::{McapItem, McapStream, McapStreamError};
-use super::sqlite::{SqliteItem, SqliteStream, StreamItem};
+use super::sqlite::{SqliteItem, SqliteStream, StreamItem, ZstdMode};
 use super::{Bag, BagError, MessageAt, OpenedFile, RawMessage, Storage, compression};
-use std::collections::BTreeSet;
+use std::collections::{BTreeMap, BTreeSet};
 use std::path::PathBuf;
+use std::sync::Arc;
+
+/// How much of one message a selective stream reads ([`Bag::messages_selected`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Keep {
+    /// All of it.
+    Whole,
+    /// At least its first [`HEAD_BYTES`] bytes (all of it when shorter, or when the file's
+    /// messages are zstd-compressed one by one): enough for a `std_msgs/Header` at the start.
+    Head,
+    /// None of it: the message is counted in its topic, not read and not yielded.
+    Nothing,
+}
+
+/// Bytes a [`Keep::Head`] read takes: a Header is 12 bytes plus its frame id.
+pub const HEAD_BYTES: usize = 4096;
+
+/// Decides per message, from its bag topic (index into [`Bag::topics`]) and its index among
+/// that topic's messages. Runs on the storage's reader thread (sqlite3), hence `Send + Sync`.
+pub type Selector = Arc<dyn Fn(usize, u64) -> Keep + Send + Sync>;
 
 enum Current {
     Sqlite(SqliteStream),
@@ -23,6 +43,7 @@ enum Current {
 pub struct Messages<'a> {
     bag: &'a Bag,
     filter: Option<BTreeSet<usize>>,
+    select: Option<Selector>,
     next_file: usize,
     current: Option<(usize, Current)>,
     /// Messages delivered (or failed) so far: the next one's stream position.
@@ -43,10 +64,15 @@ enum Step {
 }
 
 impl<'a> Messages<'a> {
-    pub(crate) fn new(bag: &'a Bag, filter: Option<BTreeSet<usize>>) -> Self {
+    pub(crate) fn new(
+        bag: &'a Bag,
+        filter: Option<BTreeSet<usize>>,
+        select: Option<Selector>,
+    ) -> Self {
         Messages {
             bag,
             filter,
+            select,
             next_file: 0,
             current: None,
             index: 0,
@@ -65,7 +91,18 @@ impl<'a> Messages<'a> {
                         .map(|(id, _)| *id)
                         .collect::<Vec<i64>>()
                 });
-                Ok(Current::Sqlite(db.stream(file.zstd, ids)))
+                // The worker decides per row; it numbers each topic's rows on from the
+                // counts of the files before this one.
+                let plan = self.select.as_ref().map(|select| super::sqlite::RowPlan {
+                    select: select.clone(),
+                    topics: file.topic_map.clone(),
+                    next_index: file
+                        .topic_map
+                        .iter()
+                        .map(|(&id, &t)| (id, self.per_topic.get(t).copied().unwrap_or(0)))
+                        .collect::<BTreeMap<i64, u64>>(),
+                });
+                Ok(Current::Sqlite(db.stream(file.zstd, ids, plan)))
             }
             Storage::Mcap(m) => Ok(Current::Mcap(Box::new(m.stream()?))),
         }
@@ -111,10 +148,20 @@ impl<'a> Messages<'a> {
                     source,
                 }))
             }
+            Some(StreamItem::Item(SqliteItem::Skipped { topic_id })) => {
+                let topic = self
+                    .bag
+                    .opened
+                    .get(fi)
+                    .and_then(|f| f.topic_map.get(&topic_id).copied());
+                self.place(topic);
+                Step::Skip
+            }
             Some(StreamItem::Item(SqliteItem::Row {
                 topic_id,
                 timestamp,
                 data,
+                len,
             })) => {
                 let topic = self
                     .bag
@@ -138,6 +185,7 @@ impl<'a> Messages<'a> {
                         topic,
                         log_time_ns: timestamp,
                         publish_time_ns: None,
+                        len: len.unwrap_or(data.len()),
                         data,
                         file: fi,
                         index: read,
@@ -207,6 +255,9 @@ impl<'a> Messages<'a> {
         }
         let zstd = file.zstd;
         let (read, in_topic) = self.place(topic);
+        if item.kept == Keep::Nothing {
+            return Step::Skip; // counted in its topic, not wanted
+        }
         let at = Box::new(MessageAt {
             // The bag's name for the topic; else the channel's, when the file declared it.
             topic: topic
@@ -236,18 +287,22 @@ impl<'a> Messages<'a> {
                 ),
             }));
         };
-        let data = if zstd.applies(&item.data) {
+        let (data, len) = if zstd.applies(&item.data) {
             match compression::decompress_message(&item.data) {
-                Ok(d) => d,
+                Ok(d) => {
+                    let len = d.len();
+                    (d, len)
+                }
                 Err(source) => return Step::Item(Err(BagError::Decompress { path, at, source })),
             }
         } else {
-            item.data
+            (item.data, item.len)
         };
         Step::Item(Ok(RawMessage {
             topic,
             log_time_ns,
             publish_time_ns: Some(publish_time_ns),
+            len,
             data,
             file: fi,
             index: read,
@@ -285,7 +340,27 @@ impl Iterator for Messages<'_> {
                     self.step_sqlite(fi, item, path)
                 }
                 Current::Mcap(s) => {
-                    let item = s.next_item();
+                    let file = self.bag.opened.get(fi);
+                    // Messages filtered out, or that `select` does not want, are not copied.
+                    let mut keep = |channel: u16| {
+                        let Some(file) = file else {
+                            return Keep::Whole;
+                        };
+                        let Some(&topic) = file.topic_map.get(&i64::from(channel)) else {
+                            return Keep::Whole; // an error item follows
+                        };
+                        if self.filter.as_ref().is_some_and(|f| !f.contains(&topic)) {
+                            return Keep::Nothing;
+                        }
+                        let index = self.per_topic.get(topic).copied().unwrap_or(0);
+                        match self.select.as_ref().map(|select| select(topic, index)) {
+                            None => Keep::Whole,
+                            // A compressed message's first bytes are not its header's.
+                            Some(Keep::Head) if file.zstd == ZstdMode::Always => Keep::Whole,
+                            Some(k) => k,
+                        }
+                    };
+                    let item = s.next_item(&mut keep);
                     self.step_mcap(fi, item, path)
                 }
             };

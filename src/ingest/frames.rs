@@ -9,11 +9,12 @@
 
 use std::collections::{BTreeMap, HashMap, HashSet};
 use std::path::Path;
+use std::sync::Arc;
 
 use super::IngestError;
 use super::pool::map_in_order;
 use super::roles::{At, Kind, Roles};
-use crate::bag::{Bag, RawMessage};
+use crate::bag::{Bag, Keep, RawMessage, Selector};
 use crate::cloud::{CloudError, Depth, Extrinsic, FrameSampler, SampledCloud};
 use crate::msg::{
     CompressedImage, DepthData, DepthImage, DepthRows, Image, RgbImage, RosMessage, color_rows,
@@ -424,7 +425,21 @@ pub fn sample_frames(
     let mut join = ColorJoin::new(wanted);
     let mut topics = vec![roles.depth.topic];
     topics.extend(roles.color.iter().map(|c| c.topic));
-    let jobs = bag.messages_of(&topics).filter_map(|m| {
+    // Only the sampled frames' messages are read (a 30 Hz bag sampled at 10 Hz: a third).
+    let select: Selector = {
+        let depth_topic = roles.depth.topic;
+        let depths: HashSet<u64> = by_depth.keys().map(|&d| d as u64).collect();
+        let colors: HashSet<u64> = colors.iter().map(|&c| c as u64).collect();
+        Arc::new(move |topic, index| {
+            let wanted = if topic == depth_topic {
+                depths.contains(&index)
+            } else {
+                colors.contains(&index)
+            };
+            if wanted { Keep::Whole } else { Keep::Nothing }
+        })
+    };
+    let jobs = bag.messages_selected(&topics, select).filter_map(|m| {
         let m = match m {
             Ok(m) => m,
             Err(e) => return Some(Job::Failed(e.into())),

@@ -1,15 +1,16 @@
 //! Pass 1 over a bag: stamps of the image streams and the values of the small streams.
 
 use std::path::Path;
+use std::sync::Arc;
 
 use super::IngestError;
 use super::roles::{At, Kind, Role, Roles};
-use crate::bag::{Bag, RawMessage};
+use crate::bag::{Bag, Keep, RawMessage, Selector};
 use crate::config::{IngestConfig, TimeSource};
 use crate::geometry::{Quat, Se3};
 use crate::msg::{
-    CameraInfo, CompressedImage, Float32, Float64, Header, Image, JointState, PoseStamped,
-    RosMessage, TfMessage, TransformStamped,
+    CameraInfo, Float32, Float64, Header, JointState, PoseStamped, RosMessage, TfMessage,
+    TransformStamped, compressed_header_of_head, image_header_of_head,
 };
 use crate::tf::TfBuffer;
 
@@ -109,15 +110,16 @@ fn read_gripper(
     Ok((t, width))
 }
 
+/// The header of an Image or CompressedImage from the message's first bytes: pass 1 reads no
+/// more of an image ([`Keep::Head`]), yet checks it as a full decode would up to its pixels (a
+/// message cut short is an error here, whether or not a tick takes it); pass 2 decodes the
+/// frames the ticks keep.
 fn image_header(role: &Role, m: &RawMessage, at: &At) -> Result<Header, IngestError> {
-    Ok(match role.kind {
-        Kind::Image => Image::decode(&m.data).map_err(|e| at.msg(e))?.header,
-        _ => {
-            CompressedImage::decode(&m.data)
-                .map_err(|e| at.msg(e))?
-                .header
-        }
-    })
+    match role.kind {
+        Kind::Image => image_header_of_head(&m.data, m.len),
+        _ => compressed_header_of_head(&m.data, m.len),
+    }
+    .map_err(|e| at.msg(e))
 }
 
 /// Reads every message of the roles' topics once.
@@ -139,7 +141,18 @@ pub fn scan(
     let all = roles.all();
     let topics: Vec<usize> = all.iter().map(|r| r.topic).collect();
     let src = cfg.time_source;
-    for m in bag.messages_of(&topics) {
+    // Image messages are 99% of a bag's bytes, and pass 1 needs only their stamps.
+    let images: Vec<usize> = std::iter::once(roles.depth.topic)
+        .chain(roles.color.as_ref().map(|c| c.topic))
+        .collect();
+    let select: Selector = Arc::new(move |topic, _| {
+        if images.contains(&topic) {
+            Keep::Head
+        } else {
+            Keep::Whole
+        }
+    });
+    for m in bag.messages_selected(&topics, select) {
         let m = m?;
         let Some(role) = all.iter().copied().find(|r| r.topic == m.topic) else {
             continue;

@@ -20,6 +20,9 @@ pub const ENCAPSULATION_LEN: usize = 4;
 pub struct CdrReader<'a> {
     /// The payload: the bytes after the encapsulation header.
     payload: &'a [u8],
+    /// The whole payload's length: more than `payload.len()` when only the message's first
+    /// bytes were read ([`CdrReader::of_head`]); lengths are checked against it.
+    payload_len: usize,
     /// Position in `payload` (alignment is relative to it).
     pos: usize,
     big_endian: bool,
@@ -52,10 +55,20 @@ impl<'a> CdrReader<'a> {
         };
         Ok(CdrReader {
             payload,
+            payload_len: payload.len(),
             pos: 0,
             big_endian,
             type_name,
         })
+    }
+
+    /// A reader of a message's first bytes `head`, the whole message being `len` bytes: sequence
+    /// lengths are checked against the whole message, as a full decode would, so a message cut
+    /// short is still an error; reading past `head` is a truncation.
+    pub fn of_head(head: &'a [u8], len: usize, type_name: &'static str) -> Result<Self, MsgError> {
+        let mut r = CdrReader::new(head, type_name)?;
+        r.payload_len = len.saturating_sub(ENCAPSULATION_LEN).max(r.payload.len());
+        Ok(r)
     }
 
     /// Whether the message is big-endian (CDR_BE).
@@ -70,7 +83,7 @@ impl<'a> CdrReader<'a> {
 
     /// Bytes left after the current position.
     pub fn remaining(&self) -> usize {
-        self.payload.len().saturating_sub(self.pos)
+        self.payload_len.saturating_sub(self.pos)
     }
 
     fn error(&self, field: &'static str, fault: CdrFault) -> MsgError {
@@ -110,7 +123,7 @@ impl<'a> CdrReader<'a> {
                 field,
                 CdrFault::Truncated {
                     need: n,
-                    have: self.remaining(),
+                    have: self.payload.len().saturating_sub(self.pos),
                 },
             )),
         }

@@ -23,7 +23,10 @@ pub use image::{
     ColorRows, DepthData, DepthImage, DepthRows, RgbImage, color_rows, decode_color, decode_depth,
     depth_rows,
 };
-pub use sensor_msgs::{CameraInfo, CompressedImage, Image, JointState, RegionOfInterest};
+pub use sensor_msgs::{
+    CameraInfo, CompressedImage, Image, JointState, RegionOfInterest, compressed_header_of_head,
+    image_header_of_head,
+};
 pub use std_msgs::{Float32, Float64, Header, Time};
 
 /// A ROS 2 message type that canopy can decode from and encode to CDR.

@@ -54,6 +54,30 @@ impl<'a> RosMessage<'a> for Image<'a> {
     }
 }
 
+/// The header of an Image read from its first bytes `head` (the message being `len` bytes),
+/// checked as [`Image::decode`] checks it up to `data`'s length, without its pixels: what
+/// ingest's pass 1 needs ([`crate::bag::Keep::Head`]).
+pub fn image_header_of_head(head: &[u8], len: usize) -> Result<Header, MsgError> {
+    let mut r = CdrReader::of_head(head, len, Image::TYPE_NAME)?;
+    let header = Header::read(&mut r)?;
+    r.u32("height")?;
+    r.u32("width")?;
+    r.str("encoding")?;
+    r.u8("is_bigendian")?;
+    r.u32("step")?;
+    r.seq_len(1, "data")?;
+    Ok(header)
+}
+
+/// [`image_header_of_head`] for a CompressedImage.
+pub fn compressed_header_of_head(head: &[u8], len: usize) -> Result<Header, MsgError> {
+    let mut r = CdrReader::of_head(head, len, CompressedImage::TYPE_NAME)?;
+    let header = Header::read(&mut r)?;
+    r.str("format")?;
+    r.seq_len(1, "data")?;
+    Ok(header)
+}
+
 /// `sensor_msgs/msg/CompressedImage`: `format` is e.g. `jpeg`, `png`,
 /// `rgb8; jpeg compressed bgr8` or `16UC1; compressedDepth png`.
 #[derive(Debug, Clone, Default, PartialEq, Eq)]

@@ -2,11 +2,13 @@
 //! `data_samples/real/bags/` (always copied to a scratch folder first) and on our own writers.
 
 use canopy::bag::{
-    self, Bag, BagError, BagWriter, Layout, McapCompression, McapWriter, McapWriterOptions,
-    RawMessage, Rosbag2Sqlite3Writer, Sqlite3WriterOptions, metadata::Compression,
+    self, Bag, BagError, BagWriter, HEAD_BYTES, Keep, Layout, McapCompression, McapWriter,
+    McapWriterOptions, RawMessage, Rosbag2Sqlite3Writer, Sqlite3WriterOptions,
+    metadata::Compression,
 };
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
+use std::sync::Arc;
 use std::sync::atomic::{AtomicU64, Ordering};
 
 /// A scratch folder under the system temp dir, removed when dropped.
@@ -856,4 +858,100 @@ fn bags_can_be_moved_between_threads() {
     let bag = bag::open(&dir).unwrap();
     let n = std::thread::scope(|sc| sc.spawn(|| bag.messages().count()).join().unwrap());
     assert_eq!(n, 20);
+}
+
+/// `messages_selected` against `messages_of` on the same bag: messages kept as `Nothing` are
+/// gone, every other one has the same topic, index and times; `Whole` data is the message,
+/// `Head` data its first `HEAD_BYTES` (all of it when it is shorter, or when zstd compresses
+/// each message).
+fn check_selected(bag: &Bag, heads_are_whole: bool, what: &str) {
+    let topics: Vec<usize> = (0..bag.topics().len()).collect();
+    let all: Vec<RawMessage> = bag.messages_of(&topics).map(|m| m.unwrap()).collect();
+    let keep = |topic: usize, index: u64| match (topic + index as usize) % 3 {
+        0 => Keep::Nothing,
+        1 => Keep::Head,
+        _ => Keep::Whole,
+    };
+    let picked: Vec<RawMessage> = bag
+        .messages_selected(&topics, Arc::new(keep))
+        .map(|m| m.unwrap())
+        .collect();
+    let expected: Vec<&RawMessage> = all
+        .iter()
+        .filter(|m| keep(m.topic, m.topic_index) != Keep::Nothing)
+        .collect();
+    assert_eq!(picked.len(), expected.len(), "{what}");
+    assert!(picked.len() < all.len(), "{what}: something was skipped");
+    let mut heads_cut = 0;
+    for (got, want) in picked.iter().zip(expected) {
+        let at = format!(
+            "{what}: message {} of topic {}",
+            want.topic_index, want.topic
+        );
+        assert_eq!(
+            (got.topic, got.topic_index, got.file, got.log_time_ns),
+            (want.topic, want.topic_index, want.file, want.log_time_ns),
+            "{at}"
+        );
+        let data: &[u8] = match keep(want.topic, want.topic_index) {
+            Keep::Head if !heads_are_whole => &want.data[..want.data.len().min(HEAD_BYTES)],
+            _ => &want.data,
+        };
+        heads_cut += usize::from(data.len() < want.data.len());
+        assert_eq!(got.data, data, "{at}");
+    }
+    if !heads_are_whole && all.iter().any(|m| m.data.len() > HEAD_BYTES) {
+        assert!(heads_cut > 0, "{what}: no head was cut");
+    }
+}
+
+#[test]
+fn selected_reads_take_heads_skip_the_rest_and_keep_every_index() {
+    // Real multi-file bags: indices run on across files.
+    for name in ["wbag_split_sqlite3_v4", "wbag_split_mcap_v4"] {
+        let (_s, dir) = real_bag(name);
+        check_selected(&bag::open(&dir).unwrap(), false, name);
+    }
+    // Rows larger than a head, as images are: sqlite3 with and without per-message zstd, MCAP
+    // with plain and zstd chunks.
+    let big = |w: &mut dyn BagWriter| {
+        let a = w.add_topic("/image", "sensor_msgs/msg/Image", "").unwrap();
+        let b = w.add_topic("/chatter", "std_msgs/msg/String", "").unwrap();
+        for i in 0..30i64 {
+            let t = 1_700_000_000_000_000_000 + i * 10_000_000;
+            let mut d = vec![0x00, 0x01, 0x00, 0x00];
+            d.extend((0..(i as usize * 1500)).map(|k| (k * 7 % 253) as u8));
+            w.write(a, t, &d).unwrap();
+            w.write(b, t + 1, &encode_cdr_string(&format!("msg {i}")))
+                .unwrap();
+        }
+    };
+    for zstd in [None, Some(3)] {
+        let s = Scratch::new("selsql");
+        let dir = s.path().join("demo");
+        let mut w = Rosbag2Sqlite3Writer::create(
+            &dir,
+            Sqlite3WriterOptions {
+                zstd_message_level: zstd,
+                ..Default::default()
+            },
+        )
+        .unwrap();
+        big(&mut w);
+        w.finish().unwrap();
+        check_selected(&bag::open(&dir).unwrap(), zstd.is_some(), "sqlite3");
+    }
+    for compression in [McapCompression::None, McapCompression::Zstd] {
+        let s = Scratch::new("selmcap");
+        let path = s.path().join("demo.mcap");
+        let options = McapWriterOptions {
+            compression,
+            chunk_size: 16384,
+            ..Default::default()
+        };
+        let mut w = McapWriter::create(&path, options).unwrap();
+        big(&mut w);
+        w.finish().unwrap();
+        check_selected(&bag::open(&path).unwrap(), false, "mcap");
+    }
 }
