@@ -12,6 +12,10 @@
 //! /root/.cache/canonical_policy); without them the bench prints a note and only our rows.
 //! `TRAIN_BENCH_ROUNDS` (default 3) timed rounds after one warm-up, best of them;
 //! `TRAIN_BENCH_ONLY=row,row` limits the rows (ours and the reference's).
+//! `TRAIN_BENCH_DEVICE` picks canopy's backend (README "Training speed", backends table):
+//! `flex` (default; with `--features flex-simd-rayon` its simd kernels and rayon threads),
+//! `ndarray` (`--features ndarray`, or `openblas-system` for its matmul on the system OpenBLAS)
+//! or `wgpu` (`--features wgpu`); a backend this build lacks is an error naming its feature.
 //!
 //! Rows (seconds, wall and process CPU time, best of the rounds, each timed on its own):
 //! - `encoder_fwd`: aggregation encoder + state MLP of the B·To clouds (`PolicyNet::condition`)
@@ -41,6 +45,7 @@ use burn::tensor::{DType, Device, Int, Tensor, TensorData};
 use canopy::canon::knn::knn;
 use canopy::model::VnEstimatorConfig;
 use canopy::model::ddim::{DdimConfig, DdimScheduler};
+use canopy::model::device::DeviceChoice;
 use canopy::model::policy_net::{
     HeadKind, HeadSpec, LossInputs, LossKind, Observation, PolicyNet, PolicyNetConfig, TrainTimes,
     learned_frame, masked_mean, points_to_frame,
@@ -199,9 +204,35 @@ fn wanted(name: &str) -> bool {
     }
 }
 
-fn ours(rounds: usize, rows: &mut Rows) -> Result<(), Error> {
-    let plain = Device::flex();
-    let device = Device::flex().autodiff();
+/// The backend `TRAIN_BENCH_DEVICE` names (default `flex`), built with its cargo feature.
+fn bench_device(name: &str) -> Result<Device, Error> {
+    match name {
+        "flex" => Ok(Device::flex()),
+        "ndarray" => ndarray_device(),
+        // Refused with the build command where the feature is off (src/model/device.rs).
+        "wgpu" => Ok(DeviceChoice::Wgpu.device()?),
+        _ => Err(format!("TRAIN_BENCH_DEVICE={name:?}: expected flex, ndarray or wgpu").into()),
+    }
+}
+
+// burn 0.22 deprecates ndarray in favour of flex; it is here to be measured against it.
+#[cfg(feature = "ndarray")]
+#[allow(deprecated)]
+fn ndarray_device() -> Result<Device, Error> {
+    Ok(Device::ndarray())
+}
+
+#[cfg(not(feature = "ndarray"))]
+fn ndarray_device() -> Result<Device, Error> {
+    Err(
+        "TRAIN_BENCH_DEVICE=ndarray: this bench was built without the `ndarray` feature \
+         (cargo bench --bench train --features ndarray)"
+            .into(),
+    )
+}
+
+fn ours(plain: Device, rounds: usize, rows: &mut Rows) -> Result<(), Error> {
+    let device = plain.clone().autodiff();
     let cfg = PolicyNetConfig::official(S, A);
     let net: PolicyNet = cfg.init(&device, 7)?;
     let net_plain: PolicyNet = cfg.init(&plain, 7)?;
@@ -263,11 +294,17 @@ fn ours(rounds: usize, rows: &mut Rows) -> Result<(), Error> {
         let _grads = rot.sum().backward();
         Ok(())
     })?;
+    // Each call's loss bits (same weights and batch every call), printed below: equal within a
+    // run and between runs on the same device and thread count (the promise of exact resume).
+    let mut bits = Vec::new();
     run("step_precomputed", &mut || {
         let loss = net.loss(&obs, loss_inputs(&h, &device), &HEAD, &scheduler)?;
+        bits.push(loss_bits(&loss)?);
         let _grads = loss.backward();
         Ok(())
     })?;
+    print_bits("step_precomputed", &bits);
+    let mut bits = Vec::new();
     run("step_learned", &mut || {
         let last = obs.points.clone().narrow(1, TO - 1, 1).reshape([B, N, 3]);
         let last_nbrs = obs
@@ -284,10 +321,31 @@ fn ours(rounds: usize, rows: &mut Rows) -> Result<(), Error> {
             state: obs.state.clone(),
         };
         let loss = net.loss(&framed, loss_inputs(&h, &device), &HEAD, &scheduler)?;
+        bits.push(loss_bits(&loss)?);
         let _grads = loss.backward();
         Ok(())
     })?;
+    print_bits("step_learned", &bits);
     Ok(())
+}
+
+fn loss_bits(loss: &Tensor<1>) -> Result<u32, Error> {
+    Ok(read_f32(loss.clone())?[0].to_bits())
+}
+
+fn print_bits(row: &str, bits: &[u32]) {
+    if let Some(first) = bits.first() {
+        let same = bits.iter().all(|b| b == first);
+        println!(
+            "  {row} loss {} (bits {first:#010x}) in each of {} calls: {}",
+            f32::from_bits(*first),
+            bits.len(),
+            if same { "identical" } else { "DIFFERENT" }
+        );
+        if !same {
+            println!("    all bits: {bits:#010x?}");
+        }
+    }
 }
 
 /// The official modules' rows from tests/parity/bench_official.py, or why not.
@@ -372,8 +430,16 @@ fn main() -> Result<(), Error> {
         std::env::var("GLIBC_TUNABLES").unwrap_or_default(),
         std::env::var("RAYON_NUM_THREADS").unwrap_or_else(|_| "unset (all cores)".into())
     );
+    let device_name = std::env::var("TRAIN_BENCH_DEVICE").unwrap_or_else(|_| "flex".into());
+    let plain = bench_device(&device_name)?;
+    println!(
+        "device: {device_name} ({plain:?}); burn features: simd {}, rayon {}, openblas {}",
+        cfg!(feature = "flex-simd-rayon"),
+        cfg!(feature = "flex-simd-rayon"),
+        cfg!(feature = "openblas-system")
+    );
     let mut rows = Rows(Vec::new());
-    ours(rounds, &mut rows)?;
+    ours(plain, rounds, &mut rows)?;
     let theirs = match official(rounds) {
         Ok(t) => t,
         Err(why) => {
