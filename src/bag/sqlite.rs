@@ -320,11 +320,7 @@ impl RowPlan {
         let next = self.next_index.entry(topic_id).or_insert(0);
         let index = *next;
         *next += 1;
-        match (self.select)(topic, index) {
-            // A compressed message's first bytes are not its header's.
-            Keep::Head if zstd == ZstdMode::Always => Keep::Whole,
-            k => k,
-        }
+        (self.select)(topic, index).in_file(zstd)
     }
 }
 

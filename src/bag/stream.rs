@@ -27,6 +27,17 @@ pub enum Keep {
     Nothing,
 }
 
+impl Keep {
+    /// What can be read of a message in a file whose messages are compressed as `zstd` says:
+    /// a head of a message zstd-compressed by metadata is no header, so it is read whole.
+    pub(crate) fn in_file(self, zstd: ZstdMode) -> Keep {
+        match self {
+            Keep::Head if zstd == ZstdMode::Always => Keep::Whole,
+            k => k,
+        }
+    }
+}
+
 /// Bytes a [`Keep::Head`] read takes: a Header is 12 bytes plus its frame id.
 pub const HEAD_BYTES: usize = 4096;
 
@@ -353,12 +364,9 @@ impl Iterator for Messages<'_> {
                             return Keep::Nothing;
                         }
                         let index = self.per_topic.get(topic).copied().unwrap_or(0);
-                        match self.select.as_ref().map(|select| select(topic, index)) {
-                            None => Keep::Whole,
-                            // A compressed message's first bytes are not its header's.
-                            Some(Keep::Head) if file.zstd == ZstdMode::Always => Keep::Whole,
-                            Some(k) => k,
-                        }
+                        self.select.as_ref().map_or(Keep::Whole, |select| {
+                            select(topic, index).in_file(file.zstd)
+                        })
                     };
                     let item = s.next_item(&mut keep);
                     self.step_mcap(fi, item, path)
