@@ -24,6 +24,10 @@
 //! - `unet_fwd_bwd`: the U-Net on `[B, 16, 10]` with a `[B, 256]` leaf condition, L1, backward;
 //! - `vn_fwd_bwd`: the VN frame (so2) of B·To clouds, backward of its sum (the official code
 //!   estimates one frame per observation step; canopy's learned step needs one per window);
+//! - the two step rows run as canopy-train runs a step: the batch cut into `TRAIN_BENCH_SHARDS`
+//!   shards (default: one per core, canopy-train's `[train] threads = 0`), each shard's loss and
+//!   backward on its own thread, the gradients summed (src/train/shards.rs); the module rows
+//!   above them run on one thread;
 //! - `step_precomputed`: `PolicyNet::loss` + backward (the official step also runs FPS, which
 //!   canopy's canon stage did once per frame; the reference's steps leave it out and time it as
 //!   its own `fps` row, with the shim's FPS, a Python loop much slower than pytorch3d's kernel);
@@ -51,6 +55,8 @@ use canopy::model::policy_net::{
     learned_frame, masked_mean, points_to_frame,
 };
 use canopy::model::tensors::read_f32;
+use canopy::train::TrainError;
+use canopy::train::shards::{shard_ranges, sharded_grads};
 use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
@@ -180,13 +186,35 @@ fn observation(h: &Host, device: &Device) -> Result<Observation, Error> {
     )?)
 }
 
-fn loss_inputs(h: &Host, device: &Device) -> LossInputs {
-    LossInputs {
-        target: t3(&h.target, [B, H, A], device),
-        mask: Tensor::ones([B, H], (device, DType::F32)),
-        noise: t3(&h.noise, [B, H, A], device),
-        times: TrainTimes::Steps(h.steps.clone()),
-    }
+/// The observation and loss inputs of windows `r` of the batch (one shard's).
+fn shard_inputs(
+    h: &Host,
+    r: std::ops::Range<usize>,
+    device: &Device,
+) -> Result<(Observation, LossInputs), TrainError> {
+    let b = r.len();
+    let cut = |v: &[f32], per: usize| v[r.start * per..r.end * per].to_vec();
+    let shape = canopy::model::policy_net::ObsShape {
+        batch: b,
+        n_obs: TO,
+        n_points: N,
+        q: Q,
+        state_dim: S,
+    };
+    let obs = Observation::from_host(
+        shape,
+        &cut(&h.points, TO * N * 3),
+        &h.neighbors[r.start * TO * N * Q..r.end * TO * N * Q],
+        &cut(&h.state, TO * S),
+        device,
+    )?;
+    let inputs = LossInputs {
+        target: t3(&cut(&h.target, H * A), [b, H, A], device),
+        mask: Tensor::ones([b, H], (device, DType::F32)),
+        noise: t3(&cut(&h.noise, H * A), [b, H, A], device),
+        times: TrainTimes::Steps(h.steps[r].to_vec()),
+    };
+    Ok((obs, inputs))
 }
 
 /// Forces the value (the backends may queue work).
@@ -231,12 +259,18 @@ fn ndarray_device() -> Result<Device, Error> {
     )
 }
 
-fn ours(plain: Device, rounds: usize, rows: &mut Rows) -> Result<(), Error> {
+fn ours(plain: Device, rounds: usize, shards: usize, rows: &mut Rows) -> Result<(), Error> {
     let device = plain.clone().autodiff();
     let cfg = PolicyNetConfig::official(S, A);
     let net: PolicyNet = cfg.init(&device, 7)?;
     let net_plain: PolicyNet = cfg.init(&plain, 7)?;
     let vn = VnEstimatorConfig::default().init(&device, 11)?;
+    // The learned step's network: the same with the VN estimator inside (as canopy-train's).
+    let net_learned: PolicyNet = PolicyNetConfig {
+        vn: Some(VnEstimatorConfig::default()),
+        ..cfg.clone()
+    }
+    .init(&device, 7)?;
     let h = host(3)?;
     let obs = observation(&h, &device)?;
     let obs_plain = observation(&h, &plain)?;
@@ -294,43 +328,54 @@ fn ours(plain: Device, rounds: usize, rows: &mut Rows) -> Result<(), Error> {
         let _grads = rot.sum().backward();
         Ok(())
     })?;
+    // The steps as canopy-train runs them: the batch cut into `shards` runs of windows, one
+    // thread each, gradients summed (src/train/shards.rs); each shard builds its own inputs.
     // Each call's loss bits (same weights and batch every call), printed below: equal within a
-    // run and between runs on the same device and thread count (the promise of exact resume).
-    let mut bits = Vec::new();
-    run("step_precomputed", &mut || {
-        let loss = net.loss(&obs, loss_inputs(&h, &device), &HEAD, &scheduler)?;
-        bits.push(loss_bits(&loss)?);
-        let _grads = loss.backward();
-        Ok(())
-    })?;
-    print_bits("step_precomputed", &bits);
-    let mut bits = Vec::new();
-    run("step_learned", &mut || {
-        let last = obs.points.clone().narrow(1, TO - 1, 1).reshape([B, N, 3]);
-        let last_nbrs = obs
-            .neighbors
-            .clone()
-            .narrow(1, TO - 1, 1)
-            .reshape([B, N, Q]);
-        let (rot, center) = learned_frame(&vn, last, last_nbrs, true)?;
-        let all = obs.points.clone().reshape([B, TO * N, 3]);
-        let points = points_to_frame(all, rot, center).reshape([B, TO, N, 3]);
-        let framed = Observation {
-            points,
-            neighbors: obs.neighbors.clone(),
-            state: obs.state.clone(),
+    // run and between runs on the same device and shard count (the promise of exact resume).
+    let ranges = shard_ranges(B, shards);
+    let shard_loss = |net: &PolicyNet, s: usize, learned: bool| -> Result<Tensor<1>, TrainError> {
+        let r = ranges[s].clone();
+        let (obs, inputs) = shard_inputs(&h, r.clone(), &device)?;
+        let obs = if learned {
+            let (b, to) = (r.len(), TO);
+            let last = obs.points.clone().narrow(1, to - 1, 1).reshape([b, N, 3]);
+            let last_nbrs = obs
+                .neighbors
+                .clone()
+                .narrow(1, to - 1, 1)
+                .reshape([b, N, Q]);
+            let vn = net
+                .vn
+                .as_ref()
+                .ok_or_else(|| TrainError::Refused("the learned row's network has no VN".into()))?;
+            let (rot, center) = learned_frame(vn, last, last_nbrs, true)?;
+            let all = obs.points.clone().reshape([b, to * N, 3]);
+            Observation {
+                points: points_to_frame(all, rot, center).reshape([b, to, N, 3]),
+                neighbors: obs.neighbors,
+                state: obs.state,
+            }
+        } else {
+            obs
         };
-        let loss = net.loss(&framed, loss_inputs(&h, &device), &HEAD, &scheduler)?;
-        bits.push(loss_bits(&loss)?);
-        let _grads = loss.backward();
-        Ok(())
-    })?;
-    print_bits("step_learned", &bits);
+        let loss = net.loss(&obs, inputs, &HEAD, &scheduler)?;
+        Ok(if ranges.len() == 1 {
+            loss
+        } else {
+            loss.mul_scalar(r.len() as f64 / B as f64)
+        })
+    };
+    for (name, learned) in [("step_precomputed", false), ("step_learned", true)] {
+        let mut bits = Vec::new();
+        let model = if learned { &net_learned } else { &net };
+        run(name, &mut || {
+            let step = sharded_grads(model, ranges.len(), |n, s| shard_loss(n, s, learned))?;
+            bits.push((step.loss as f32).to_bits());
+            Ok(())
+        })?;
+        print_bits(name, &bits);
+    }
     Ok(())
-}
-
-fn loss_bits(loss: &Tensor<1>) -> Result<u32, Error> {
-    Ok(read_f32(loss.clone())?[0].to_bits())
 }
 
 fn print_bits(row: &str, bits: &[u32]) {
@@ -439,7 +484,13 @@ fn main() -> Result<(), Error> {
         cfg!(feature = "openblas-system")
     );
     let mut rows = Rows(Vec::new());
-    ours(plain, rounds, &mut rows)?;
+    // canopy-train's default: one shard per core (README "Training speed").
+    let shards: usize = std::env::var("TRAIN_BENCH_SHARDS")
+        .ok()
+        .and_then(|v| v.parse().ok())
+        .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()));
+    println!("step rows: the batch in {shards} shards, one thread each (TRAIN_BENCH_SHARDS)");
+    ours(plain, rounds, shards, &mut rows)?;
     let theirs = match official(rounds) {
         Ok(t) => t,
         Err(why) => {

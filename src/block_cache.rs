@@ -10,7 +10,9 @@
 //! [`LARGE`] bytes are rounded up to a 2 MiB class, mapped with transparent huge pages, and on
 //! free kept in a per-class list (up to [`CACHE_LIMIT`] bytes in all) for the next allocation of
 //! the same class. A step's shapes repeat every step, so after the first one nearly every large
-//! allocation is a reuse. Smaller blocks, and any alignment above a page, go to the system
+//! allocation is a reuse. When the cache is full, a freed block pushes out the blocks of the
+//! least recently used other classes: shapes that stopped coming (validation's batches, a
+//! bench's earlier rows, a learned run's other phase) must not hold the space the step needs. Smaller blocks, and any alignment above a page, go to the system
 //! allocator unchanged.
 //!
 //! Binaries that train or run the policy declare it (`#[global_allocator]`); the library never
@@ -25,7 +27,8 @@ use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
 pub const LARGE: usize = 1 << 20;
 /// Size classes: multiples of a transparent huge page.
 const CLASS: usize = 2 << 20;
-/// At most this many free bytes are kept; a block freed beyond it is unmapped.
+/// At most this many free bytes are kept; beyond it the least recently used classes' blocks are
+/// unmapped (or the freed block itself, when no other class holds any).
 pub const CACHE_LIMIT: usize = 4 << 30;
 /// Distinct size classes tracked at once (a step has a few dozen large shapes).
 const SLOTS: usize = 256;
@@ -36,11 +39,14 @@ const PAGE: usize = 4096;
 struct Slot {
     class_bytes: usize,
     head: *mut u8,
+    /// `Free::tick` when a block of this class was last taken or kept.
+    used: u64,
 }
 
 struct Free {
     slots: [Slot; SLOTS],
     cached_bytes: usize,
+    tick: u64,
 }
 
 // The raw pointers are blocks this allocator owns exclusively; the mutex serializes them.
@@ -50,8 +56,10 @@ static FREE: Mutex<Free> = Mutex::new(Free {
     slots: [Slot {
         class_bytes: 0,
         head: ptr::null_mut(),
+        used: 0,
     }; SLOTS],
     cached_bytes: 0,
+    tick: 0,
 });
 
 /// The allocator; declare it with `#[global_allocator] static A: BlockCache = BlockCache;`.
@@ -107,16 +115,45 @@ fn take(class_bytes: usize) -> Option<*mut u8> {
     let block = slot.head;
     // SAFETY: a listed block is ours, at least CLASS bytes, its first word the next pointer.
     slot.head = unsafe { block.cast::<*mut u8>().read() };
+    free.tick += 1;
+    let tick = free.tick;
+    if let Some(slot) = free.slots.iter_mut().find(|s| s.class_bytes == class_bytes) {
+        slot.used = tick;
+    }
     free.cached_bytes -= class_bytes;
     Some(block)
 }
 
-/// Keeps `block` for reuse; false when the cache is full (the caller unmaps it).
+/// Unmaps the cached blocks of the least recently used classes other than `class_bytes` until
+/// `class_bytes` more fit under the limit; false if they cannot.
+fn make_room(free: &mut Free, class_bytes: usize) -> bool {
+    while free.cached_bytes + class_bytes > CACHE_LIMIT {
+        let Some(victim) = free
+            .slots
+            .iter_mut()
+            .filter(|s| !s.head.is_null() && s.class_bytes != class_bytes)
+            .min_by_key(|s| s.used)
+        else {
+            return false;
+        };
+        let block = victim.head;
+        let bytes = victim.class_bytes;
+        // SAFETY: a listed block is ours, its first word the next pointer.
+        victim.head = unsafe { block.cast::<*mut u8>().read() };
+        free.cached_bytes -= bytes;
+        unmap(block, bytes);
+    }
+    true
+}
+
+/// Keeps `block` for reuse; false when it cannot be kept (the caller unmaps it).
 fn keep(block: *mut u8, class_bytes: usize) -> bool {
     let mut free = lock();
-    if free.cached_bytes + class_bytes > CACHE_LIMIT {
+    if class_bytes > CACHE_LIMIT || !make_room(&mut free, class_bytes) {
         return false;
     }
+    free.tick += 1;
+    let tick = free.tick;
     let Some(slot) = free
         .slots
         .iter()
@@ -127,6 +164,7 @@ fn keep(block: *mut u8, class_bytes: usize) -> bool {
     };
     let slot = &mut free.slots[slot];
     slot.class_bytes = class_bytes;
+    slot.used = tick;
     // SAFETY: the block is ours and unused; its first word now links the list.
     unsafe { block.cast::<*mut u8>().write(slot.head) };
     slot.head = block;
@@ -226,10 +264,16 @@ mod tests {
     use super::*;
 
     // The tests call the allocator directly (the test binary keeps the system allocator), each
-    // with its own size class so that they may run in parallel.
+    // with its own size classes, one at a time (eviction reaches every class).
+    static SERIAL: Mutex<()> = Mutex::new(());
+
+    fn serial() -> std::sync::MutexGuard<'static, ()> {
+        SERIAL.lock().unwrap_or_else(|e| e.into_inner())
+    }
 
     #[test]
     fn a_freed_block_is_reused_for_the_same_class_and_zeroed_on_request() {
+        let _one = serial();
         let a = BlockCache;
         let layout = Layout::from_size_align(3 * CLASS + 5, 64).unwrap();
         unsafe {
@@ -249,6 +293,7 @@ mod tests {
 
     #[test]
     fn realloc_keeps_the_contents_across_classes_and_small_blocks() {
+        let _one = serial();
         let a = BlockCache;
         unsafe {
             let small = Layout::from_size_align(1000, 8).unwrap();
@@ -271,6 +316,7 @@ mod tests {
 
     #[test]
     fn blocks_beyond_the_cache_limit_are_unmapped_not_kept() {
+        let _one = serial();
         let a = BlockCache;
         // Each block is its own class; freeing them all can keep at most CACHE_LIMIT bytes.
         let layout = Layout::from_size_align(CACHE_LIMIT / 2 + CLASS * 11, 8).unwrap();
@@ -284,6 +330,29 @@ mod tests {
             let r = a.alloc(layout);
             assert_eq!(r, p, "the kept block is reused");
             a.dealloc(r, layout);
+        }
+    }
+
+    #[test]
+    fn a_full_cache_gives_way_to_the_most_recent_class() {
+        let _one = serial();
+        let a = BlockCache;
+        let old = Layout::from_size_align(CACHE_LIMIT / 2 + CLASS * 13, 8).unwrap();
+        let new = Layout::from_size_align(CACHE_LIMIT / 2 + CLASS * 17, 8).unwrap();
+        unsafe {
+            let p = a.alloc(old);
+            let q = a.alloc(new);
+            assert!(!p.is_null() && !q.is_null());
+            a.dealloc(p, old);
+            let (_, unmapped0) = traffic();
+            // Both do not fit: the older class's block goes, the newly freed one stays.
+            a.dealloc(q, new);
+            let (_, unmapped) = traffic();
+            assert!(unmapped - unmapped0 >= class_of(old.size()));
+            assert!(cached_bytes() <= CACHE_LIMIT);
+            let r = a.alloc(new);
+            assert_eq!(r, q, "the most recent class is kept");
+            a.dealloc(r, new);
         }
     }
 }

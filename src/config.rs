@@ -391,6 +391,11 @@ pub struct TrainConfig {
     /// Keep every k-th periodic checkpoint besides `last` and `best` (0: none).
     #[serde(default)]
     pub keep_every: usize,
+    /// Data-parallel shards of each training batch, one thread each (`train::shards`); 0: one
+    /// per core, at most the batch size. A new run stores the number it used, and `--resume`
+    /// keeps it: the losses are a function of it (float sums ordered by shard).
+    #[serde(default)]
+    pub threads: usize,
 }
 
 /// `[train] obs_frame`.
@@ -449,6 +454,7 @@ impl Default for TrainConfig {
             prefetch: d_prefetch(),
             max_val_windows: d_max_val_windows(),
             keep_every: 0,
+            threads: 0,
         }
     }
 }

@@ -14,14 +14,17 @@
 //! and adding non-negative terms in the same order are monotone too.
 //!
 //! Correctness does not depend on how points are grouped (boxes are the points' exact bounds), so
-//! the grouping is chosen for speed: points sorted by a 24-bit Morton code
-//! ([`crate::geometry::morton::morton_order`]), cut into leaves of `LEAF` consecutive points stored as structure-of-arrays, and an
-//! implicit complete binary tree over the leaves (node i has children 2i and 2i + 1).
+//! the grouping is chosen for speed: points in Morton order of a coarse grid
+//! ([`crate::geometry::morton::cell_order_soa`], about 4 points a cell), cut into leaves of `LEAF`
+//! consecutive points stored as structure of arrays, and the leaves into groups of `GROUP`. Two
+//! flat levels, not a deep tree: a pick tests every group's box in one pass over a few kB, and
+//! the leaves of the groups it may reach; a binary tree's walk from the root cost more than the
+//! distance updates themselves (issue 13: 75k node visits for 256 of 150k points, ~13 ns each).
 
 use super::fps::FpsStats;
 use std::cell::RefCell;
 
-use crate::geometry::morton::{MortonScratch, morton_order_into};
+use crate::geometry::morton::{CellScratch, cell_order_soa};
 
 /// Leaf size: small enough to prune finely, large enough that box tests stay cheap.
 const LEAF: usize = 64;
@@ -33,9 +36,9 @@ struct Node {
     hi: [f64; 3],
     /// Largest min-distance of the node's unselected points (-1 if none, +inf before any pick).
     max: f64,
-    /// Original index of that point (the lowest one on ties), and its position in leaf order.
+    /// Original index of that point (the lowest one on ties), and the leaf that holds it.
     arg: u32,
-    arg_pos: u32,
+    arg_leaf: u32,
 }
 
 impl Node {
@@ -44,51 +47,195 @@ impl Node {
         hi: [f64::NEG_INFINITY; 3],
         max: -1.0,
         arg: NONE,
-        arg_pos: NONE,
+        arg_leaf: NONE,
     };
 }
 
 struct Tree {
-    /// Implicit tree: root 1, children 2i and 2i + 1, leaves `first_leaf..2 * first_leaf`.
-    nodes: Vec<Node>,
-    first_leaf: usize,
+    /// Leaf l holds the points `l * LEAF ..` of the SoA arrays; group g the leaves `g * GROUP ..`.
+    leaves: Vec<Node>,
+    groups: Vec<Node>,
     xs: Vec<f32>,
     ys: Vec<f32>,
     zs: Vec<f32>,
     idx: Vec<u32>,
     min_d: Vec<f64>,
     lower: LowerFn,
-    morton: MortonScratch,
-    /// `apply_pick`'s visit order and stack.
-    visit: Vec<usize>,
-    stack: Vec<usize>,
+    cells: CellScratch,
 }
 
-/// `m = min(m, dist2(q, p))` over a leaf's points (SoA slices of one length).
-type LowerFn = fn(&mut [f64], &[f32], &[f32], &[f32], [f64; 3]);
+/// Leaves per group.
+const GROUP: usize = 16;
 
-/// The one loop body: the expression of `dist2(q, p)`, branch-free so that it vectorizes. Wider
+/// `m = min(m, dist2(q, p))` over a leaf's points (SoA slices of one length, `idx` their original
+/// indices); returns the largest m afterwards and the lowest original index that has it, or
+/// (-1, NONE) when every point is selected.
+type LowerFn = fn(&mut [f64], &[f32], &[f32], &[f32], &[u32], [f64; 3]) -> (f64, u32);
+
+/// Lanes of the loops below: two AVX2 vectors of f64.
+const LANES: usize = 8;
+
+/// The one loop body: the expression of `dist2(q, p)`, branch-free so that it vectorizes, with the
+/// running maximum kept per lane (a plain max reduction over f64 does not vectorize without
+/// fast-math; lane arrays do); then, as branch-free, the lowest original index at that maximum
+/// (Morton order is not index order, and ties go to the lowest index as in the reference). Wider
 /// vectors change nothing in the result: every lane does the same IEEE operations (no FMA: Rust
-/// never contracts a * b + c).
+/// never contracts a * b + c), and max and min are exact.
 #[inline(always)]
-fn lower_body(md: &mut [f64], xs: &[f32], ys: &[f32], zs: &[f32], p: [f64; 3]) {
-    for (((m, &x), &y), &z) in md.iter_mut().zip(xs).zip(ys).zip(zs) {
+fn lower_body(
+    md: &mut [f64],
+    xs: &[f32],
+    ys: &[f32],
+    zs: &[f32],
+    idx: &[u32],
+    p: [f64; 3],
+) -> (f64, u32) {
+    #[inline(always)]
+    fn one(m: &mut f64, x: f32, y: f32, z: f32, p: [f64; 3], best: &mut f64) {
         let dx = f64::from(x) - p[0];
         let dy = f64::from(y) - p[1];
         let dz = f64::from(z) - p[2];
         let d = dx * dx + dy * dy + dz * dz;
-        *m = if d < *m { d } else { *m };
+        let nm = if d < *m { d } else { *m };
+        *m = nm;
+        *best = if nm > *best { nm } else { *best };
     }
+    let mut best = [-1.0f64; LANES];
+    let full = md.len() / LANES * LANES;
+    let (md_main, md_rest) = md.split_at_mut(full);
+    for (((m, x), y), z) in md_main
+        .chunks_exact_mut(LANES)
+        .zip(xs.chunks_exact(LANES))
+        .zip(ys.chunks_exact(LANES))
+        .zip(zs.chunks_exact(LANES))
+    {
+        for l in 0..LANES {
+            one(&mut m[l], x[l], y[l], z[l], p, &mut best[l]);
+        }
+    }
+    for (k, m) in md_rest.iter_mut().enumerate() {
+        one(m, xs[full + k], ys[full + k], zs[full + k], p, &mut best[k]);
+    }
+    let best = best.iter().fold(-1.0, |a, &b| if b > a { b } else { a });
+    if best < 0.0 {
+        return (-1.0, NONE);
+    }
+    let mut low = [NONE; LANES];
+    for (m, i) in md.chunks_exact(LANES).zip(idx.chunks_exact(LANES)) {
+        for l in 0..LANES {
+            let c = if m[l] == best { i[l] } else { NONE };
+            low[l] = low[l].min(c);
+        }
+    }
+    for (k, &m) in md[full..].iter().enumerate() {
+        if m == best {
+            low[k] = low[k].min(idx[full + k]);
+        }
+    }
+    (best, low.iter().fold(NONE, |a, &b| a.min(b)))
 }
 
-fn lower_generic(md: &mut [f64], xs: &[f32], ys: &[f32], zs: &[f32], p: [f64; 3]) {
-    lower_body(md, xs, ys, zs, p);
+fn lower_generic(
+    md: &mut [f64],
+    xs: &[f32],
+    ys: &[f32],
+    zs: &[f32],
+    idx: &[u32],
+    p: [f64; 3],
+) -> (f64, u32) {
+    lower_body(md, xs, ys, zs, idx, p)
 }
 
+/// [`lower_body`] in AVX2 intrinsics, 4 f64 lanes: the same IEEE operations in the same order
+/// (`((dx·dx + dy·dy) + dz·dz)`, separate multiplies and adds, no FMA), `min_pd(d, m)` =
+/// `d < m ? d : m` and `max_pd(a, b)` = `a > b ? a : b` as in the plain loop, so its results are
+/// bit-identical (a test checks it on every leaf length). LLVM's own vectorization of the lane
+/// loop mixed 128-bit halves and shuffles, and left the tie search scalar.
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2")]
-fn lower_avx2(md: &mut [f64], xs: &[f32], ys: &[f32], zs: &[f32], p: [f64; 3]) {
-    lower_body(md, xs, ys, zs, p);
+fn lower_avx2(
+    md: &mut [f64],
+    xs: &[f32],
+    ys: &[f32],
+    zs: &[f32],
+    idx: &[u32],
+    p: [f64; 3],
+) -> (f64, u32) {
+    use std::arch::x86_64::*;
+    let n = md
+        .len()
+        .min(xs.len())
+        .min(ys.len())
+        .min(zs.len())
+        .min(idx.len());
+    let (px, py, pz) = (
+        _mm256_set1_pd(p[0]),
+        _mm256_set1_pd(p[1]),
+        _mm256_set1_pd(p[2]),
+    );
+    let mut best4 = _mm256_set1_pd(-1.0);
+    let full = n / 4 * 4;
+    for k in (0..full).step_by(4) {
+        // SAFETY: k + 4 <= n <= every slice's length; unaligned loads and stores.
+        unsafe {
+            let x = _mm256_cvtps_pd(_mm_loadu_ps(xs.as_ptr().add(k)));
+            let y = _mm256_cvtps_pd(_mm_loadu_ps(ys.as_ptr().add(k)));
+            let z = _mm256_cvtps_pd(_mm_loadu_ps(zs.as_ptr().add(k)));
+            let (dx, dy, dz) = (
+                _mm256_sub_pd(x, px),
+                _mm256_sub_pd(y, py),
+                _mm256_sub_pd(z, pz),
+            );
+            let d = _mm256_add_pd(
+                _mm256_add_pd(_mm256_mul_pd(dx, dx), _mm256_mul_pd(dy, dy)),
+                _mm256_mul_pd(dz, dz),
+            );
+            let m = _mm256_loadu_pd(md.as_ptr().add(k));
+            let nm = _mm256_min_pd(d, m);
+            _mm256_storeu_pd(md.as_mut_ptr().add(k), nm);
+            best4 = _mm256_max_pd(nm, best4);
+        }
+    }
+    let mut lanes = [0.0f64; 4];
+    // SAFETY: a 4-f64 store into a local array.
+    unsafe { _mm256_storeu_pd(lanes.as_mut_ptr(), best4) };
+    let mut best = lanes.iter().fold(-1.0, |a, &b| if b > a { b } else { a });
+    for k in full..n {
+        let dx = f64::from(xs[k]) - p[0];
+        let dy = f64::from(ys[k]) - p[1];
+        let dz = f64::from(zs[k]) - p[2];
+        let d = dx * dx + dy * dy + dz * dz;
+        let nm = if d < md[k] { d } else { md[k] };
+        md[k] = nm;
+        best = if nm > best { nm } else { best };
+    }
+    if best < 0.0 {
+        return (-1.0, NONE);
+    }
+    // The points at the maximum: a compare per 4 lanes, the rare hits checked one by one.
+    let target = _mm256_set1_pd(best);
+    let mut low = NONE;
+    for k in (0..full).step_by(4) {
+        // SAFETY: k + 4 <= n <= md.len().
+        let hits = unsafe {
+            _mm256_movemask_pd(_mm256_cmp_pd::<_CMP_EQ_OQ>(
+                _mm256_loadu_pd(md.as_ptr().add(k)),
+                target,
+            ))
+        };
+        let mut bits = hits as u32;
+        while bits != 0 {
+            let l = bits.trailing_zeros() as usize;
+            low = low.min(idx[k + l]);
+            bits &= bits - 1;
+        }
+    }
+    for k in full..n {
+        if md[k] == best {
+            low = low.min(idx[k]);
+        }
+    }
+    (best, low)
 }
 
 /// The widest loop this CPU runs (checked once per FPS call).
@@ -96,7 +243,7 @@ fn pick_lower() -> LowerFn {
     #[cfg(target_arch = "x86_64")]
     if std::arch::is_x86_feature_detected!("avx2") {
         // SAFETY: the CPU supports AVX2 (just detected), the only requirement of `lower_avx2`.
-        return |md, xs, ys, zs, p| unsafe { lower_avx2(md, xs, ys, zs, p) };
+        return |md, xs, ys, zs, idx, p| unsafe { lower_avx2(md, xs, ys, zs, idx, p) };
     }
     lower_generic
 }
@@ -104,68 +251,87 @@ fn pick_lower() -> LowerFn {
 impl Tree {
     fn empty() -> Tree {
         Tree {
-            nodes: Vec::new(),
-            first_leaf: 1,
+            leaves: Vec::new(),
+            groups: Vec::new(),
             xs: Vec::new(),
             ys: Vec::new(),
             zs: Vec::new(),
             idx: Vec::new(),
             min_d: Vec::new(),
             lower: lower_generic,
-            morton: MortonScratch::default(),
-            visit: Vec::new(),
-            stack: Vec::new(),
+            cells: CellScratch::default(),
         }
     }
 
     /// Builds the tree over `points` in this tree's buffers (reused: see [`TREE`]). The caller
     /// guarantees 1 <= points.len() <= u32::MAX and finite coordinates.
     fn build(&mut self, points: &[[f32; 3]]) {
-        morton_order_into(points, &mut self.morton, &mut self.idx);
         let n = points.len();
-        let (xs, ys, zs) = (&mut self.xs, &mut self.ys, &mut self.zs);
-        for v in [&mut *xs, &mut *ys, &mut *zs] {
-            v.clear();
-        }
-        for &i in &self.idx {
-            let p = points[i as usize];
-            xs.push(p[0]);
-            ys.push(p[1]);
-            zs.push(p[2]);
-        }
-        let n_leaves = n.div_ceil(LEAF);
-        let first_leaf = n_leaves.next_power_of_two();
-        let nodes = &mut self.nodes;
-        nodes.clear();
-        nodes.resize(2 * first_leaf, Node::EMPTY);
-        for (leaf, node) in nodes[first_leaf..first_leaf + n_leaves]
-            .iter_mut()
-            .enumerate()
-        {
+        cell_order_soa(
+            points,
+            cell_bits(n),
+            &mut self.cells,
+            &mut self.idx,
+            [&mut self.xs, &mut self.ys, &mut self.zs],
+        );
+        let (xs, ys, zs) = (&self.xs, &self.ys, &self.zs);
+        self.leaves.clear();
+        self.leaves.extend((0..n.div_ceil(LEAF)).map(|leaf| {
             let (s, e) = (leaf * LEAF, ((leaf + 1) * LEAF).min(n));
-            for k in s..e {
-                let c = [xs[k], ys[k], zs[k]].map(f64::from);
-                for (a, &v) in c.iter().enumerate() {
-                    node.lo[a] = node.lo[a].min(v);
-                    node.hi[a] = node.hi[a].max(v);
+            let mut node = Node::EMPTY;
+            // The bounds in f32 (min and max are exact), widened to f64 once.
+            for (a, v) in [&xs[s..e], &ys[s..e], &zs[s..e]].into_iter().enumerate() {
+                let (lo, hi) = f32_bounds(v);
+                node.lo[a] = f64::from(lo);
+                node.hi[a] = f64::from(hi);
+            }
+            node.max = f64::INFINITY;
+            node
+        }));
+        self.groups.clear();
+        self.groups.extend(self.leaves.chunks(GROUP).map(|leaves| {
+            let mut node = Node::EMPTY;
+            for l in leaves {
+                for a in 0..3 {
+                    node.lo[a] = node.lo[a].min(l.lo[a]);
+                    node.hi[a] = node.hi[a].max(l.hi[a]);
                 }
             }
             node.max = f64::INFINITY;
-        }
-        for id in (1..first_leaf).rev() {
-            let (l, r) = (nodes[2 * id], nodes[2 * id + 1]);
-            let node = &mut nodes[id];
-            for a in 0..3 {
-                node.lo[a] = l.lo[a].min(r.lo[a]);
-                node.hi[a] = l.hi[a].max(r.hi[a]);
-            }
-            node.max = l.max.max(r.max);
-        }
-        self.first_leaf = first_leaf;
+            node
+        }));
         self.min_d.clear();
         self.min_d.resize(n, f64::INFINITY);
         self.lower = pick_lower();
     }
+}
+
+/// Grid bits per axis of the tree's point order for `n` points: about 4 points a cell
+/// (`2^(3 bits) ≈ n / 4`), so that a leaf of [`LEAF`] points is a run of ~16 whole cells.
+fn cell_bits(n: usize) -> u32 {
+    let cells = (n / 4).max(1) as f64;
+    (cells.log2() / 3.0).round().clamp(1.0, 8.0) as u32
+}
+
+/// Min and max of a non-empty slice, in 8 lanes so that it vectorizes.
+fn f32_bounds(v: &[f32]) -> (f32, f32) {
+    let (mut lo, mut hi) = ([f32::INFINITY; 8], [f32::NEG_INFINITY; 8]);
+    let chunks = v.chunks_exact(8);
+    let rest = chunks.remainder();
+    for c in chunks {
+        for l in 0..8 {
+            lo[l] = if c[l] < lo[l] { c[l] } else { lo[l] };
+            hi[l] = if c[l] > hi[l] { c[l] } else { hi[l] };
+        }
+    }
+    for (l, &x) in rest.iter().enumerate() {
+        lo[l] = lo[l].min(x);
+        hi[l] = hi[l].max(x);
+    }
+    (
+        lo.iter().fold(f32::INFINITY, |a, &b| a.min(b)),
+        hi.iter().fold(f32::NEG_INFINITY, |a, &b| a.max(b)),
+    )
 }
 
 thread_local! {
@@ -199,78 +365,68 @@ fn better(a: &Node, b: &Node) -> bool {
     a.max > b.max || (a.max == b.max && a.arg < b.arg)
 }
 
+/// The best of `nodes` by [`better`] (max, arg and its leaf); [`Node::EMPTY`]'s when none has
+/// an unselected point.
+fn best_of(nodes: &[Node]) -> Node {
+    let mut best = Node::EMPTY;
+    for node in nodes {
+        if better(node, &best) {
+            best = *node;
+        }
+    }
+    best
+}
+
 impl Tree {
     /// Lowers the min-distances of a leaf's points with pick p and refreshes the leaf's arg-max.
     fn update_leaf(&mut self, leaf: usize, p: [f64; 3]) -> u64 {
         let n = self.xs.len();
         let (s, e) = ((leaf * LEAF).min(n), ((leaf + 1) * LEAF).min(n));
-        let md = &mut self.min_d[s..e];
-        (self.lower)(md, &self.xs[s..e], &self.ys[s..e], &self.zs[s..e], p);
-        // Morton order is not index order: ties are broken on the original index explicitly.
-        let (mut best, mut best_i, mut best_k) = (-0.5, NONE, NONE as usize);
-        for (k, (&m, &i)) in md.iter().zip(&self.idx[s..e]).enumerate() {
-            if m > best || (m == best && i < best_i) {
-                (best, best_i, best_k) = (m, i, k);
-            }
-        }
-        let node = &mut self.nodes[self.first_leaf + leaf];
-        if best_i == NONE {
-            *node = Node {
-                max: -1.0,
-                arg: NONE,
-                arg_pos: NONE,
-                ..*node
-            };
+        let (best, best_i) = (self.lower)(
+            &mut self.min_d[s..e],
+            &self.xs[s..e],
+            &self.ys[s..e],
+            &self.zs[s..e],
+            &self.idx[s..e],
+            p,
+        );
+        let node = &mut self.leaves[leaf];
+        (node.max, node.arg, node.arg_leaf) = if best_i == NONE {
+            (-1.0, NONE, NONE)
         } else {
-            *node = Node {
-                max: best,
-                arg: best_i,
-                arg_pos: (s + best_k) as u32,
-                ..*node
-            };
-        }
+            (best, best_i, leaf as u32)
+        };
         (e - s) as u64
     }
 
-    /// Applies the pick at leaf-order position `pos` to every node that can change.
-    fn apply_pick(
-        &mut self,
-        pos: usize,
-        order: &mut Vec<usize>,
-        stack: &mut Vec<usize>,
-        stats: &mut FpsStats,
-    ) {
+    /// Applies the pick at leaf-order position `pos` to every leaf and group that can change.
+    fn apply_pick(&mut self, pos: usize, stats: &mut FpsStats) {
         self.min_d[pos] = -1.0;
         let p = [self.xs[pos], self.ys[pos], self.zs[pos]].map(f64::from);
-        let pick_leaf = self.first_leaf + pos / LEAF;
-        let leaf_level = self.first_leaf.trailing_zeros();
-        order.clear();
-        stack.clear();
-        stack.push(1);
-        while let Some(id) = stack.pop() {
-            let node = self.nodes[id];
+        let pick_leaf = pos / LEAF;
+        let pick_group = pick_leaf / GROUP;
+        for g in 0..self.groups.len() {
+            let group = self.groups[g];
             stats.nodes_visited += 1;
-            let level = usize::BITS - 1 - id.leading_zeros();
-            // The pick's own path must be refreshed (its mark changed); elsewhere the exact bound.
-            let holds_pick = pick_leaf >> (leaf_level - level) == id;
-            if !holds_pick && box_dist(p, &node.lo, &node.hi) >= node.max {
+            // The pick's own leaf and group must be refreshed (its mark changed); elsewhere the
+            // exact bound.
+            if g != pick_group && box_dist(p, &group.lo, &group.hi) >= group.max {
                 stats.nodes_skipped += 1;
                 continue;
             }
-            if id >= self.first_leaf {
-                stats.point_updates += self.update_leaf(id - self.first_leaf, p);
-            } else {
-                order.push(id);
-                stack.push(2 * id + 1);
-                stack.push(2 * id);
+            let leaves = g * GROUP..((g + 1) * GROUP).min(self.leaves.len());
+            for l in leaves.clone() {
+                let leaf = self.leaves[l];
+                stats.nodes_visited += 1;
+                if l != pick_leaf && box_dist(p, &leaf.lo, &leaf.hi) >= leaf.max {
+                    stats.nodes_skipped += 1;
+                    continue;
+                }
+                stats.point_updates += self.update_leaf(l, p);
             }
-        }
-        // Children come after their parent in visit order: refresh bottom-up.
-        for &id in order.iter().rev() {
-            let (l, r) = (self.nodes[2 * id], self.nodes[2 * id + 1]);
-            let win = if better(&l, &r) { l } else { r };
-            let node = &mut self.nodes[id];
-            (node.max, node.arg, node.arg_pos) = (win.max, win.arg, win.arg_pos);
+            let best = best_of(&self.leaves[leaves]);
+            let group = &mut self.groups[g];
+            (group.max, group.arg, group.arg_leaf) = (best.max, best.arg, best.arg_leaf);
         }
     }
 }
@@ -289,22 +445,89 @@ fn run_on(tree: &mut Tree, n: usize, start: usize) -> (Vec<u32>, FpsStats) {
     let Some(mut pos) = tree.idx.iter().position(|&i| i as usize == start) else {
         return (picks, stats); // unreachable: start < points.len() is checked
     };
-    let (mut order, mut stack) = (
-        std::mem::take(&mut tree.visit),
-        std::mem::take(&mut tree.stack),
-    );
     loop {
         picks.push(tree.idx[pos]);
         if picks.len() == n {
             break;
         }
-        tree.apply_pick(pos, &mut order, &mut stack, &mut stats);
-        let root = tree.nodes[1];
-        if root.arg == NONE {
+        tree.apply_pick(pos, &mut stats);
+        let best = best_of(&tree.groups);
+        if best.arg == NONE {
             break; // unreachable while n <= points.len()
         }
-        pos = root.arg_pos as usize;
+        // The pick's position: where its leaf holds its index.
+        let s = best.arg_leaf as usize * LEAF;
+        let e = (s + LEAF).min(tree.idx.len());
+        let Some(k) = tree.idx[s..e].iter().position(|&i| i == best.arg) else {
+            break; // unreachable: a leaf's arg is one of its points
+        };
+        pos = s + k;
     }
-    (tree.visit, tree.stack) = (order, stack);
     (picks, stats)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::geometry::dist2;
+    use rand::{RngExt, SeedableRng};
+    use rand_chacha::ChaCha8Rng;
+
+    /// Both loops (the plain one and, where the CPU has it, AVX2) lower every m to exactly the
+    /// definition's `min(m, dist2(q, p))` and return the exact maximum, on leaves of every length
+    /// up to two full lane groups past LEAF, with selected points (-1) and ties mixed in.
+    #[test]
+    fn lower_loops_equal_the_definition() {
+        let mut rng = ChaCha8Rng::seed_from_u64(5);
+        let mut loops: Vec<LowerFn> = vec![lower_generic];
+        #[cfg(target_arch = "x86_64")]
+        if std::arch::is_x86_feature_detected!("avx2") {
+            loops.push(pick_lower());
+        }
+        for len in 1..=LEAF + 2 * LANES + 3 {
+            let pts: Vec<[f32; 3]> = (0..len)
+                .map(|_| [0, 1, 2].map(|_| rng.random_range(-2.0f32..2.0)))
+                .collect();
+            let mut pts = pts;
+            let p = [rng.random_range(-2.0f32..2.0), 0.25, 1.5];
+            let mut m0: Vec<f64> = (0..len)
+                .map(|k| match k % 5 {
+                    0 => -1.0,
+                    1 => f64::INFINITY,
+                    _ => rng.random_range(0.0..8.0),
+                })
+                .collect();
+            // Duplicate points with equal min-distances: ties.
+            for k in (3..len.saturating_sub(1)).step_by(7) {
+                pts[k + 1] = pts[k];
+                m0[k + 1] = m0[k];
+            }
+            let want: Vec<f64> = m0
+                .iter()
+                .zip(&pts)
+                .map(|(&m, q)| {
+                    let d = dist2(q, &p);
+                    if d < m { d } else { m }
+                })
+                .collect();
+            let want_max = want.iter().fold(-1.0f64, |a, &b| a.max(b));
+            // Shuffled original indices; ties at the maximum go to the lowest.
+            let mut idx: Vec<u32> = (0..len as u32).map(|i| i * 7 % 1009).collect();
+            idx.reverse();
+            let want_i = (0..len)
+                .filter(|&k| want[k] == want_max && want_max >= 0.0)
+                .map(|k| idx[k])
+                .min()
+                .unwrap_or(NONE);
+            let axis = |a: usize| pts.iter().map(|q| q[a]).collect::<Vec<f32>>();
+            let (xs, ys, zs) = (axis(0), axis(1), axis(2));
+            for lower in &loops {
+                let mut md = m0.clone();
+                let got = lower(&mut md, &xs, &ys, &zs, &idx, p.map(f64::from));
+                assert_eq!(md, want, "len {len}");
+                let want_max = if want_i == NONE { -1.0 } else { want_max };
+                assert_eq!(got, (want_max, want_i), "len {len}");
+            }
+        }
+    }
 }

@@ -127,3 +127,70 @@ pub(crate) fn morton_order_into(
     order.clear();
     order.extend(keys.iter().map(|&k| k as u32));
 }
+
+/// The buffers of [`cell_order_soa`], kept by a caller that orders many clouds.
+#[derive(Debug, Default)]
+pub(crate) struct CellScratch {
+    codes: Vec<u32>,
+    count: Vec<u32>,
+}
+
+/// The points in Morton order of a coarse grid, written as structure of arrays: `idx` the
+/// original indices, `xs`, `ys`, `zs` the coordinates in that order (all cleared first). One
+/// counting-sort pass over cells of `bits` per axis (the FPS tree picks them so that a cell holds
+/// a few points: its leaves are runs of whole cells, and the order inside a cell, index order,
+/// does not change a leaf's box); equal cells keep index order. Any order is correct for the FPS
+/// tree; this one is cheaper than [`morton_order_into`]'s two 12-bit passes over 24-bit codes and
+/// the gather after them (issue 13: the tree's build was 40% of an FPS of 256 of 150k points).
+pub(crate) fn cell_order_soa(
+    points: &[[f32; 3]],
+    bits: u32,
+    scratch: &mut CellScratch,
+    idx: &mut Vec<u32>,
+    xyz: [&mut Vec<f32>; 3],
+) {
+    let bits = bits.clamp(1, MORTON_BITS);
+    let (lo, hi) = bounds(points);
+    let top = (1u32 << bits) - 1;
+    let cells = top as f32;
+    let scale = [0, 1, 2].map(|a| {
+        let ext = hi[a] - lo[a];
+        if ext > 0.0 && ext.is_finite() {
+            cells / ext
+        } else {
+            0.0
+        }
+    });
+    let CellScratch { codes, count } = scratch;
+    codes.clear();
+    codes.extend(points.iter().map(|p| {
+        // `as u32` saturates (NaN -> 0) and `min` keeps rounding inside the grid.
+        let cell = |a: usize| SPREAD[(((p[a] - lo[a]) * scale[a]) as u32).min(top) as usize];
+        cell(0) | (cell(1) << 1) | (cell(2) << 2)
+    }));
+    count.clear();
+    count.resize((1usize << (3 * bits)) + 1, 0);
+    for &c in codes.iter() {
+        count[c as usize + 1] += 1;
+    }
+    for b in 1..count.len() {
+        count[b] += count[b - 1];
+    }
+    let n = points.len();
+    idx.clear();
+    idx.resize(n, 0);
+    let [xs, ys, zs] = xyz;
+    for v in [&mut *xs, &mut *ys, &mut *zs] {
+        v.clear();
+        v.resize(n, 0.0);
+    }
+    for (i, (&c, p)) in codes.iter().zip(points).enumerate() {
+        let slot = &mut count[c as usize];
+        let k = *slot as usize;
+        *slot += 1;
+        idx[k] = i as u32;
+        xs[k] = p[0];
+        ys[k] = p[1];
+        zs[k] = p[2];
+    }
+}

@@ -104,6 +104,17 @@ impl<M: Module> AdamW<M> {
     /// returns the updated model (parameters keep their autodiff and gradient settings).
     pub fn step(&mut self, lr: f64, model: M, mut grads: Gradients) -> Result<M, TrainError> {
         let grads = take_grads(&model, &mut grads);
+        self.step_flat(lr, model, &grads)
+    }
+
+    /// [`AdamW::step`] with gradients already taken: flat, without autodiff, by module path (the
+    /// sum over a step's shards, `train::shards`).
+    pub fn step_flat(
+        &mut self,
+        lr: f64,
+        model: M,
+        grads: &HashMap<String, Tensor<1>>,
+    ) -> Result<M, TrainError> {
         if grads.is_empty() {
             return Err(TrainError::Refused(
                 "AdamW step: no parameter of the model has a gradient".into(),
@@ -113,7 +124,7 @@ impl<M: Module> AdamW<M> {
             .into_iter()
             .map(|(path, dims)| (path, dims.iter().product()))
             .collect();
-        for (path, g) in &grads {
+        for (path, g) in grads {
             let n = g.dims()[0];
             if sizes.get(path) != Some(&n) {
                 return Err(TrainError::Refused(format!(
@@ -229,7 +240,10 @@ pub(crate) fn flat_params<M: Module>(module: &M) -> HashMap<String, (Tensor<1>, 
 }
 
 /// The gradients of `module`'s parameters (removed from `grads`), flattened, by module path.
-fn take_grads<M: Module>(module: &M, grads: &mut Gradients) -> HashMap<String, Tensor<1>> {
+pub(crate) fn take_grads<M: Module>(
+    module: &M,
+    grads: &mut Gradients,
+) -> HashMap<String, Tensor<1>> {
     struct Grads<'a> {
         path: Vec<String>,
         grads: &'a mut Gradients,

@@ -13,6 +13,7 @@ use super::error::TrainError;
 use super::normalize::Normalizer;
 use super::normalize::{Affine, NormMode};
 use super::seeds::{TAG_SHUFFLE, stream};
+use super::shards::shard_ranges;
 use super::windows::{Window, WindowSpec, window_rows};
 use crate::action::{ActionKind, STATE_DIM};
 use crate::canon::canonicalize::{
@@ -289,13 +290,18 @@ pub fn train_batch_windows(n_windows: usize, batch: usize, seed: u64, step: u64)
 }
 
 /// Training batches `first_step .. last_step` (end exclusive) made ahead on a background thread;
-/// at most `prefetch` wait in the channel. Dropping the loader stops the thread.
+/// at most `prefetch` wait in the channel. Each step's batch comes as its shards (contiguous
+/// runs of its windows, `train::shards`). Dropping the loader stops the thread.
 pub struct BatchLoader {
-    rx: Option<Receiver<Result<(u64, Batch), TrainError>>>,
+    rx: Option<Receiver<StepBatches>>,
     handle: Option<JoinHandle<()>>,
 }
 
-/// What the loader thread needs (training windows, their spec and normalizer, q, seed, B).
+/// A step and its batch's shards, or why the batch could not be made.
+pub type StepBatches = Result<(u64, Vec<Batch>), TrainError>;
+
+/// What the loader thread needs (training windows, their spec and normalizer, q, seed, B, and
+/// the shards each batch is cut into).
 pub struct LoaderInput {
     pub data: Arc<TrainData>,
     pub windows: Vec<Window>,
@@ -304,6 +310,7 @@ pub struct LoaderInput {
     pub q: usize,
     pub seed: u64,
     pub batch: usize,
+    pub shards: usize,
 }
 
 /// The builder of one batch: [`make_batch`] or [`make_learned_batch`].
@@ -314,7 +321,7 @@ fn produce(
     input: LoaderInput,
     first_step: u64,
     last_step: u64,
-    tx: SyncSender<Result<(u64, Batch), TrainError>>,
+    tx: SyncSender<StepBatches>,
     build: Builder,
 ) {
     let mut shuffle = Shuffle::new(input.seed, input.windows.len());
@@ -324,7 +331,10 @@ fn produce(
             .into_iter()
             .filter_map(|i| input.windows.get(i).copied())
             .collect();
-        let b = build(&input.data, &ws, &input.spec, &input.normalizer, input.q);
+        let b: Result<Vec<Batch>, TrainError> = shard_ranges(ws.len(), input.shards)
+            .into_iter()
+            .map(|r| build(&input.data, &ws[r], &input.spec, &input.normalizer, input.q))
+            .collect();
         let failed = b.is_err();
         // A closed channel: the loader was dropped.
         if tx.send(b.map(|b| (step, b))).is_err() || failed {
@@ -386,9 +396,9 @@ impl BatchLoader {
 }
 
 impl Iterator for BatchLoader {
-    type Item = Result<(u64, Batch), TrainError>;
+    type Item = StepBatches;
 
-    /// The next step's batch; `None` after `last_step` (or after an error was returned).
+    /// The next step's batch, as its shards; `None` after `last_step` (or after an error was returned).
     fn next(&mut self) -> Option<Self::Item> {
         self.rx.as_ref()?.recv().ok()
     }

@@ -15,6 +15,7 @@ pub mod plot;
 pub mod run;
 pub mod run_info;
 pub mod seeds;
+pub mod shards;
 pub mod split;
 pub mod windows;
 

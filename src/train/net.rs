@@ -134,20 +134,45 @@ fn times_from_uniform(head: &HeadSpec, num_train_timesteps: usize, u: &[f64]) ->
     }
 }
 
-/// One training step's noise `[B, H, A]` (stream `noise`) and times (stream `times`).
-pub fn draw_step(
-    noise: &mut ChaCha8Rng,
-    times: &mut ChaCha8Rng,
-    dims: [usize; 3],
-    head: &HeadSpec,
-    num_train_timesteps: usize,
-    device: &Device,
-) -> (Tensor<3>, TrainTimes) {
-    let u: Vec<f64> = (0..dims[0]).map(|_| times.random::<f64>()).collect();
-    (
-        normal_tensor(noise, dims, device),
-        times_from_uniform(head, num_train_timesteps, &u),
-    )
+/// One training step's draws, on the host: noise `[B, H, A]` (stream `noise`) and one uniform
+/// per window (stream `times`), handed out by window range (the step's shards).
+pub struct StepDraw {
+    noise: Vec<f32>,
+    uniform: Vec<f64>,
+    /// H · A: noise values per window.
+    per_window: usize,
+    horizon: usize,
+    action_dim: usize,
+}
+
+impl StepDraw {
+    /// The draws of a `[B, H, A]` step.
+    pub fn new(noise: &mut ChaCha8Rng, times: &mut ChaCha8Rng, dims: [usize; 3]) -> StepDraw {
+        let uniform: Vec<f64> = (0..dims[0]).map(|_| times.random::<f64>()).collect();
+        StepDraw {
+            noise: normal_values(noise, dims.iter().product()),
+            uniform,
+            per_window: dims[1] * dims[2],
+            horizon: dims[1],
+            action_dim: dims[2],
+        }
+    }
+
+    /// The noise `[len, H, A]` and times of windows `rows` (within `0..B`).
+    pub fn rows(
+        &self,
+        rows: std::ops::Range<usize>,
+        head: &HeadSpec,
+        num_train_timesteps: usize,
+        device: &Device,
+    ) -> (Tensor<3>, TrainTimes) {
+        let values = self.noise[rows.start * self.per_window..rows.end * self.per_window].to_vec();
+        let dims = [rows.len(), self.horizon, self.action_dim];
+        (
+            Tensor::from_data(TensorData::new(values, dims), (device, DType::F32)),
+            times_from_uniform(head, num_train_timesteps, &self.uniform[rows]),
+        )
+    }
 }
 
 /// Noise and time per window, each window from its own stream (validation: the same window

@@ -1,9 +1,11 @@
 //! The training loop (ARCHITECTURE.md "Trainer"): datasets -> split -> windows -> normalizer ->
-//! batches from a loader thread -> loss -> AdamW -> EMA; validation, checkpoints, metrics and the
+//! batches from a loader thread -> loss and gradients over the batch's shards, one thread each
+//! (`train::shards`) -> AdamW -> EMA; validation, checkpoints, metrics and the
 //! plot every `checkpoint_every` steps. Every draw is a function of (seed, step) or (seed,
-//! window) (`train::seeds`), so `--resume` repeats an uninterrupted run's losses exactly (same
-//! thread count: the backend's reductions are ordered per thread count).
+//! window) (`train::seeds`), so `--resume` repeats an uninterrupted run's losses exactly (the
+//! run's stored shard count: the gradient sums are ordered by it).
 
+use std::collections::HashMap;
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 use std::time::Instant;
@@ -18,10 +20,12 @@ use super::checkpoint::{self, CheckpointState, Parts, Retention, Which};
 use super::data::{self, TrainData};
 use super::ema::Ema;
 use super::metrics::{self, Metrics, MetricsRow};
+use super::net::StepDraw;
 use super::normalize::Normalizer;
 use super::plot::{self, PlotLabels};
 use super::run_info::{PLOT_FILE, RUN_FORMAT, RunDataset, RunInfo, SPLIT_FILE, STATS_FILE};
 use super::seeds::{TAG_INIT, TAG_NOISE, TAG_TIMESTEP, TAG_VAL, stream};
+use super::shards::{ShardedGrads, sharded_grads};
 use super::split::{Split, split_episodes};
 use super::windows::{Window, WindowSpec, windows};
 use super::{TrainError, net};
@@ -47,8 +51,8 @@ pub struct TrainOptions {
     pub minutes: Option<f64>,
     /// Stop after this step (tests: an interrupted run); a checkpoint is written there.
     pub stop_after: Option<u64>,
-    /// Where the networks run (`cpu` by default). Resume is exact on the same device and
-    /// thread count.
+    /// Where the networks run (`cpu` by default). Resume is exact on the same device (the
+    /// shard count is the run's own, `[train] threads` in run.json).
     pub device: DeviceChoice,
 }
 
@@ -198,6 +202,7 @@ pub fn train(
         q: cfg.encoder_knn,
         seed: cfg.seed,
         batch: cfg.batch_size,
+        shards: cfg.threads,
     };
     let loader = match mode {
         FrameMode::Precomputed => BatchLoader::spawn(input, first_step, last_step, cfg.prefetch)?,
@@ -208,18 +213,23 @@ pub fn train(
     let mut train_losses = Vec::new();
     let session = Instant::now();
     for item in loader {
-        let (step, batch) = item?;
+        let (step, shards) = item?;
         let lr = cfg.lr * lr_factor(step, cfg.warmup_steps as u64, total);
-        let (obs, target, mask) = mode.model_inputs(&learner.model, &batch, &ad)?;
-        let inputs = step_inputs(cfg, step, &batch, target, mask, &head, &ad);
-        let loss = learner.model.loss(&obs, inputs, &head, &scheduler)?;
-        let loss_value = scalar(&loss)?;
+        let step_inputs = StepInputs {
+            cfg,
+            mode: &mode,
+            head: &head,
+            scheduler: &scheduler,
+            device: &ad,
+        };
+        let sharded = step_inputs.grads(&learner.model, step, &shards)?;
+        let loss_value = sharded.loss;
         if !loss_value.is_finite() {
             return Err(TrainError::Refused(format!(
                 "step {step}: the training loss is {loss_value} (lr {lr:e}); the run keeps its last checkpoint"
             )));
         }
-        learner.update(lr, loss)?;
+        learner.update(lr, &sharded.grads)?;
         train_losses.push((step, loss_value));
         on_event(&TrainEvent::Step {
             step,
@@ -339,11 +349,10 @@ impl Learner {
         })
     }
 
-    /// Backward, one AdamW step at `lr`, one EMA update.
-    fn update(&mut self, lr: f64, loss: Tensor<1>) -> Result<(), TrainError> {
-        let grads = loss.backward();
+    /// One AdamW step at `lr` with a step's summed gradients, one EMA update.
+    fn update(&mut self, lr: f64, grads: &HashMap<String, Tensor<1>>) -> Result<(), TrainError> {
         let model = self.model.clone();
-        self.model = self.adam.step(lr, model, grads)?;
+        self.model = self.adam.step_flat(lr, model, grads)?;
         self.ema.update(&self.model)?;
         self.step += 1;
         Ok(())
@@ -431,6 +440,7 @@ impl Setup {
             ));
         }
         let data = data::load(datasets)?;
+        let train = &with_threads_resolved(train);
         let info = run_info(&data, train)?;
         let spec = WindowSpec::of(train);
         let split = split_episodes(&data, train.val_fraction, train.seed);
@@ -489,6 +499,17 @@ impl Setup {
             normalizer,
         })
     }
+}
+
+/// `train` with `threads = 0` replaced by the shards a new run uses: one per core, at most the
+/// batch size (run.json stores the number, so `--resume` elsewhere keeps the losses exact).
+fn with_threads_resolved(train: &TrainConfig) -> TrainConfig {
+    let mut t = train.clone();
+    if t.threads == 0 {
+        let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
+        t.threads = cores.min(t.batch_size).max(1);
+    }
+    t
 }
 
 /// `run.json` of a new run: the datasets (all canonicalized alike, `data::load` checked), the
@@ -618,29 +639,71 @@ fn evenly_spaced(all: &[Window], max: usize) -> Vec<Window> {
     (0..max).map(|i| all[i * all.len() / max]).collect()
 }
 
-/// The loss inputs of training step `step`: noise and times are a function of (seed, step).
-fn step_inputs(
-    cfg: &TrainConfig,
-    step: u64,
-    b: &Batch,
-    target: Tensor<3>,
-    mask: Tensor<2>,
-    head: &HeadSpec,
-    device: &Device,
-) -> LossInputs {
-    let (noise, times) = net::draw_step(
-        &mut stream(cfg.seed, TAG_NOISE, step),
-        &mut stream(cfg.seed, TAG_TIMESTEP, step),
-        [b.size, b.horizon, b.action_dim],
-        head,
-        cfg.num_train_timesteps,
-        device,
-    );
-    LossInputs {
-        target,
-        mask,
-        noise,
-        times,
+/// What a training step's loss needs besides the model and the batch.
+struct StepInputs<'a> {
+    cfg: &'a TrainConfig,
+    mode: &'a FrameMode,
+    head: &'a HeadSpec,
+    scheduler: &'a DdimScheduler,
+    /// The autodiff device.
+    device: &'a Device,
+}
+
+impl StepInputs<'_> {
+    /// Loss and summed gradients of training step `step` over its batch's shards (one thread
+    /// each, `train::shards`). Noise and times are a function of (seed, step), drawn for the
+    /// whole batch and handed out by window, so they do not depend on the shard count.
+    fn grads(
+        &self,
+        model: &PolicyNet,
+        step: u64,
+        shards: &[Batch],
+    ) -> Result<ShardedGrads, TrainError> {
+        let cfg = self.cfg;
+        let first = shards
+            .first()
+            .ok_or_else(|| TrainError::Refused(format!("step {step}: an empty batch")))?;
+        let size: usize = shards.iter().map(|b| b.size).sum();
+        let draw = StepDraw::new(
+            &mut stream(cfg.seed, TAG_NOISE, step),
+            &mut stream(cfg.seed, TAG_TIMESTEP, step),
+            [size, first.horizon, first.action_dim],
+        );
+        let mut starts = Vec::with_capacity(shards.len());
+        let mut start = 0;
+        for b in shards {
+            starts.push(start);
+            start += b.size;
+        }
+        // Each shard's mean weighted by its share of the valid rows: the shards' losses sum
+        // to the batch's masked mean (`masked_mean`).
+        let weights: Vec<f64> = shards
+            .iter()
+            .map(|b| b.mask.iter().map(|&m| f64::from(m)).sum())
+            .collect();
+        let total: f64 = weights.iter().sum();
+        sharded_grads(model, shards.len(), |model, s| {
+            let b = &shards[s];
+            let (obs, target, mask) = self.mode.model_inputs(model, b, self.device)?;
+            let (noise, times) = draw.rows(
+                starts[s]..starts[s] + b.size,
+                self.head,
+                cfg.num_train_timesteps,
+                self.device,
+            );
+            let inputs = LossInputs {
+                target,
+                mask,
+                noise,
+                times,
+            };
+            let loss = model.loss(&obs, inputs, self.head, self.scheduler)?;
+            Ok(if shards.len() == 1 || total <= 0.0 {
+                loss
+            } else {
+                loss.mul_scalar(weights[s] / total)
+            })
+        })
     }
 }
 

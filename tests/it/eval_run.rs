@@ -81,6 +81,38 @@ fn eval(
 }
 
 /// max over the metrics of |ratio − 1| (every ratio must be defined).
+/// `a` equals `b` with every number within one ulp (both read by serde_json's parser, `b` from
+/// the written value); `at` names the place for the message.
+fn assert_json_within_an_ulp(a: &serde_json::Value, b: &serde_json::Value, at: &str) {
+    use serde_json::Value;
+    match (a, b) {
+        (Value::Number(x), Value::Number(y)) => {
+            let (x, y) = (x.as_f64().unwrap(), y.as_f64().unwrap());
+            assert!(
+                x == y || (x - y).abs() <= f64::EPSILON * x.abs().max(y.abs()),
+                "{at}: {x} against {y}"
+            );
+        }
+        (Value::Array(x), Value::Array(y)) => {
+            assert_eq!(x.len(), y.len(), "{at}");
+            for (k, (x, y)) in x.iter().zip(y).enumerate() {
+                assert_json_within_an_ulp(x, y, &format!("{at}[{k}]"));
+            }
+        }
+        (Value::Object(x), Value::Object(y)) => {
+            assert_eq!(
+                x.keys().collect::<Vec<_>>(),
+                y.keys().collect::<Vec<_>>(),
+                "{at}"
+            );
+            for (k, x) in x {
+                assert_json_within_an_ulp(x, &y[k], &format!("{at}.{k}"));
+            }
+        }
+        _ => assert_eq!(a, b, "{at}"),
+    }
+}
+
 fn ratio_deviation(r: &Ratio) -> f64 {
     [
         r.position_error_mm,
@@ -192,12 +224,15 @@ fn a_pca_so3_run_is_invariant_under_se3_and_the_identity_is_exact() {
 
     // eval.json: the result itself, with the keys.
     let text = std::fs::read_to_string(&out).unwrap();
-    let mut back: EvalResult = serde_json::from_str(&text).unwrap();
-    // serde_json parses floats to within one ulp, not always to the same bits: the wall time
-    // is compared that way, everything else exactly.
-    assert!((back.seconds - r.seconds).abs() <= 1e-12 * r.seconds.max(1.0));
-    back.seconds = r.seconds;
-    assert_eq!(back, r);
+    let back: EvalResult = serde_json::from_str(&text).unwrap();
+    // serde_json (without its `float_roundtrip` feature, which would rebuild polars' whole
+    // dependency tree) parses floats to within one ulp, not always to the same bits: every
+    // number is compared to 1 ulp, everything else exactly. (Python's json reads them exactly.)
+    assert_json_within_an_ulp(
+        &serde_json::to_value(&back).unwrap(),
+        &serde_json::to_value(&r).unwrap(),
+        "eval.json",
+    );
     let v: serde_json::Value = serde_json::from_str(&text).unwrap();
     let keys = [
         "position_error_mm",

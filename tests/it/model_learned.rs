@@ -837,6 +837,7 @@ fn relative_control_scales_and_the_learned_loader() {
         q: 10,
         seed: 4,
         batch: 3,
+        shards: 2,
     };
     let mut loader = BatchLoader::spawn_learned(input, 2, 4, 2).unwrap();
     for step in 2..4 {
@@ -846,10 +847,12 @@ fn relative_control_scales_and_the_learned_loader() {
             .into_iter()
             .map(|i| ws[i])
             .collect();
-        assert_eq!(
-            got,
-            make_learned_batch(&data, &picks, &spec(), &norm, 10).unwrap()
-        );
+        // Two shards: windows 0..2 and 2..3 of the step's batch, each batched alone.
+        let want: Vec<Batch> = [0..2, 2..3]
+            .into_iter()
+            .map(|r| make_learned_batch(&data, &picks[r], &spec(), &norm, 10).unwrap())
+            .collect();
+        assert_eq!(got, want);
     }
     assert!(loader.next().is_none());
 }

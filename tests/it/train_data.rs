@@ -457,6 +457,7 @@ fn loader(d: &Arc<TrainData>, ws: &[Window], norm: &Normalizer, first: u64) -> B
         q: 4,
         seed: 3,
         batch: 16,
+        shards: 1,
     };
     BatchLoader::spawn(input, first, 8, 2).unwrap()
 }
@@ -491,7 +492,8 @@ fn batches_are_a_function_of_seed_and_step() {
     );
     assert_eq!(a, b);
     assert_eq!(resumed[..], a[5..]);
-    let (k, batch) = &a[6];
+    let (k, shards) = &a[6];
+    let batch = &shards[0];
     let idx = train_batch_windows(ws.len(), 16, 3, *k);
     let chosen: Vec<Window> = idx.iter().map(|i| ws[*i]).collect();
     assert_eq!(*batch, make_batch(&d, &chosen, &spec, &norm, 4).unwrap());
@@ -527,6 +529,7 @@ fn batches_are_a_function_of_seed_and_step() {
         q: 11,
         seed: 3,
         batch: 16,
+        shards: 1,
     };
     let mut bad = BatchLoader::spawn(input, 0, 8, 2).unwrap();
     let e = bad.next().unwrap().unwrap_err().to_string();

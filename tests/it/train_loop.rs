@@ -274,6 +274,51 @@ fn an_interrupted_run_resumes_to_the_same_losses() {
     std::fs::remove_dir_all(&root).unwrap();
 }
 
+/// A batch cut into shards (one thread each, `train::shards`) trains the same function as the
+/// whole batch on one thread: 3 shards of 3, 3 and 2 windows, each weighted by its valid rows,
+/// give the one-thread run's training and validation losses to float rounding, and run.json
+/// keeps the shard count for `--resume` (0, the default, is stored resolved to the cores).
+#[test]
+fn sharded_steps_train_the_whole_batch() {
+    let root = temp_dir("train", "shards");
+    let (_, canonical) = sample_canonical(&root);
+    let losses = |threads: usize| {
+        let run = root.join(format!("threads{threads}"));
+        let cfg = TrainConfig {
+            threads,
+            ..tiny(8, 4)
+        };
+        let s = run_train(&canonical, &run, &cfg, &TrainOptions::default()).unwrap();
+        let info: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(run.join("run.json")).unwrap()).unwrap();
+        (s, info["train"]["threads"].as_u64().unwrap())
+    };
+    let (one, stored_one) = losses(1);
+    let (three, stored_three) = losses(3);
+    let (_, stored_auto) = losses(0);
+    let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
+    assert_eq!(
+        (stored_one, stored_three, stored_auto),
+        (1, 3, cores.min(8) as u64)
+    );
+    let worst = |a: &[(u64, f64)], b: &[(u64, f64)]| {
+        assert_eq!(a.len(), b.len());
+        a.iter()
+            .zip(b)
+            .map(|((sa, x), (sb, y))| {
+                assert_eq!(sa, sb);
+                (x - y).abs() / x.abs()
+            })
+            .fold(0.0f64, f64::max)
+    };
+    let train = worst(&one.train_losses, &three.train_losses);
+    let val = worst(&one.val_losses, &three.val_losses);
+    println!("3 shards against 1: relative |d loss| train {train:.2e}, validation {val:.2e}");
+    assert_eq!(one.train_losses.len(), 8);
+    assert!(train <= 1e-5 && val <= 1e-5, "train {train:e} val {val:e}");
+    std::fs::remove_dir_all(&root).unwrap();
+}
+
 /// `--summary`'s counts at the official sizes (the and the official modules' numbers).
 #[test]
 fn parameter_counts_are_the_official_ones() {
