@@ -318,10 +318,19 @@ impl Cache {
             }
             sync_dir(&self.root)?;
         }
+        // Synced only when something was removed: an fsync of the output directory costs
+        // 40-150 ms right after a large tree was deleted (the journal's commit), on every run.
+        let mut removed = false;
         for d in LEGACY_TEMP_DIRS {
-            remove_dir_all_if_exists(&out.join(d))?;
+            let dir = out.join(d);
+            if dir.symlink_metadata().is_ok() {
+                remove_dir_all_if_exists(&dir)?;
+                removed = true;
+            }
         }
-        sync_dir(out)?;
+        if removed {
+            sync_dir(out)?;
+        }
         Ok(())
     }
 

@@ -251,42 +251,149 @@ struct Input<'a> {
 fn convert_one(input: &Input, run: &Run) -> Result<(SourceInfo, BagStatus), IngestError> {
     let path = input.path;
     // The hash index in the cache spares a no-op re-run the input's SHA-256 (issue 13 item 2).
-    // Not indexed, and with threads to spare (one bag on several cores), the hash runs beside
-    // pass 1, which a bag whose part exists then did for nothing; errors come in the order one
-    // thread would meet them (the hash's, the part's, the bag's).
-    let (mut source, prepared) = match run.cache.indexed_source_info(path)? {
-        Some(s) => (s, None),
-        None if run.plan.frame_workers() > 1 => {
-            let (hashed, prepared) = std::thread::scope(|scope| {
-                let hash = scope.spawn(|| run.cache.source_info(path));
-                let prepared = run.plan.prepare_bag(path);
-                (hash.join(), prepared)
-            });
-            let hashed = hashed.unwrap_or_else(|payload| std::panic::resume_unwind(payload));
-            (hashed?, Some(prepared))
-        }
-        None => (run.cache.source_info(path)?, None),
+    let source = match run.cache.indexed_source_info(path)? {
+        Some(s) => s,
+        None if run.plan.frame_workers() > 1 => return convert_while_hashing(input, run),
+        None => run.cache.source_info(path)?,
     };
-    source.path.clone_from(&input.name);
+    let Some(mut part) = open_part(input, run, source.clone())? else {
+        return Ok((source_named(input, source), BagStatus::Skipped));
+    };
+    let ep = run
+        .plan
+        .prepare_bag(path)?
+        .stream(|| run.progress.frame_done(path), |f| Ok(part.push(f)?))?;
+    let status = finish_part(path, part, ep)?;
+    Ok((source_named(input, source), status))
+}
+
+/// An input not in the hash index, with threads to spare (one bag on several cores): the hash
+/// runs on a thread of its own beside pass 1 and pass 2, whose frames are held in memory until
+/// it is in (they are small: N points each). The outcome is the one thread's order would give
+/// (the hash's error, then an existing part, the part writer's error, the bag's): once the hash
+/// is in and the part exists, pass 2 stops at its next frame, and a bag that fails before the
+/// hash is in waits for it.
+fn convert_while_hashing(input: &Input, run: &Run) -> Result<(SourceInfo, BagStatus), IngestError> {
+    let path = input.path;
+    std::thread::scope(|scope| {
+        let mut gate = HashGate {
+            hash: Some(scope.spawn(|| run.cache.source_info(path))),
+            held: Vec::new(),
+            open: None,
+        };
+        let streamed = run.plan.prepare_bag(path).and_then(|bag| {
+            bag.stream(
+                || run.progress.frame_done(path),
+                |f| gate.push(f, |s| open_part(input, run, s)),
+            )
+        });
+        gate.wait(|s| open_part(input, run, s));
+        match gate.open.take() {
+            Some(Ok((source, Some(mut part)))) => {
+                // Frames held until the end (a bag shorter than its hash) go in now.
+                for f in gate.held.drain(..) {
+                    part.push(f)?;
+                }
+                let status = finish_part(path, part, streamed?)?;
+                Ok((source_named(input, source), status))
+            }
+            Some(Ok((source, None))) => Ok((source_named(input, source), BagStatus::Skipped)),
+            Some(Err(e)) => Err(e),
+            None => unreachable!("HashGate::wait always opens the gate"),
+        }
+    })
+}
+
+/// Frames of a bag whose input is still being hashed (see [`convert_while_hashing`]).
+struct HashGate<'scope> {
+    hash: Option<std::thread::ScopedJoinHandle<'scope, crate::dataset::Result<SourceInfo>>>,
+    held: Vec<crate::dataset::FrameRecord>,
+    /// Once the hash is in: the source and its part's writer (`None`: the part exists), or the
+    /// error the hash or the writer gave.
+    open: Option<Result<(SourceInfo, Option<IngestPartWriter>), IngestError>>,
+}
+
+type OpenPart = Result<Option<IngestPartWriter>, IngestError>;
+
+impl HashGate<'_> {
+    /// Waits for the hash (if not in yet) and opens the part with it.
+    fn wait(&mut self, open: impl FnOnce(SourceInfo) -> OpenPart) {
+        if self.open.is_some() {
+            return;
+        }
+        let Some(hash) = self.hash.take() else { return };
+        let hashed = hash
+            .join()
+            .unwrap_or_else(|payload| std::panic::resume_unwind(payload));
+        self.open = Some(
+            hashed
+                .map_err(IngestError::from)
+                .and_then(|s| Ok((s.clone(), open(s)?))),
+        );
+    }
+
+    /// One finished frame: held while the hash runs, then written to the part. An error stops
+    /// pass 2; it is returned only where the part is open (the writer's own), the gate's
+    /// outcome otherwise.
+    fn push(
+        &mut self,
+        f: crate::dataset::FrameRecord,
+        open: impl FnOnce(SourceInfo) -> OpenPart,
+    ) -> Result<(), IngestError> {
+        if self.open.is_none() {
+            if !self.hash.as_ref().is_some_and(|h| h.is_finished()) {
+                self.held.push(f);
+                return Ok(());
+            }
+            self.wait(open);
+        }
+        match &mut self.open {
+            Some(Ok((_, Some(part)))) => {
+                for held in self.held.drain(..) {
+                    part.push(held)?;
+                }
+                Ok(part.push(f)?)
+            }
+            // The part exists, or the hash or the writer failed: pass 2 stops here; this error
+            // only stops it (the gate's outcome is what `convert_while_hashing` returns).
+            _ => Err(IngestError::Worker {
+                message: "pass 2 stopped: the input's hash decided the outcome".into(),
+            }),
+        }
+    }
+}
+
+/// The part `source` (as named in the run) goes to, open for writing, or `None` when it exists.
+fn open_part(input: &Input, run: &Run, source: SourceInfo) -> OpenPart {
+    let source = source_named(input, source);
     let key = PartKey::of(&source, run.prov)?;
     if part_exists(run.cache, &key)? {
-        return Ok((source, BagStatus::Skipped));
+        return Ok(None);
     }
     // Frames go to the part's writer as they are made (issue 12 item 5); an error or an
     // empty episode drops the unfinished part (it is atomic).
-    let mut part = IngestPartWriter::create(
+    Ok(Some(IngestPartWriter::create(
         run.cache,
         run.prov,
         &shape_of(run.pipeline),
         run.pipeline.ingest.rate_hz,
         &run.pipeline.ingest.task,
         &source,
-    )?;
-    let prepared = match prepared {
-        Some(p) => p?,
-        None => run.plan.prepare_bag(path)?,
-    };
-    let ep = prepared.stream(|| run.progress.frame_done(path), |f| Ok(part.push(f)?))?;
+    )?))
+}
+
+/// `source` recorded under the input's name ([`input_name`]).
+fn source_named(input: &Input, mut source: SourceInfo) -> SourceInfo {
+    source.path.clone_from(&input.name);
+    source
+}
+
+/// A streamed bag's part finished, or the bag refused when no frame survived.
+fn finish_part(
+    path: &Path,
+    part: IngestPartWriter,
+    ep: super::StreamedEpisode,
+) -> Result<BagStatus, IngestError> {
     if ep.frames == 0 {
         let dropped = ep.drops.describe();
         return Err(IngestError::NoFrames {
@@ -303,17 +410,14 @@ fn convert_one(input: &Input, run: &Run) -> Result<(SourceInfo, BagStatus), Inge
         });
     }
     part.finish()?;
-    Ok((
-        source,
-        BagStatus::Converted {
-            frames: ep.frames,
-            drops: ep.drops,
-            empty_ticks: ep.empty_ticks,
-            superseded_frames: ep.superseded_frames,
-            warnings: ep.warnings,
-            recovered: ep.recovered,
-        },
-    ))
+    Ok(BagStatus::Converted {
+        frames: ep.frames,
+        drops: ep.drops,
+        empty_ticks: ep.empty_ticks,
+        superseded_frames: ep.superseded_frames,
+        warnings: ep.warnings,
+        recovered: ep.recovered,
+    })
 }
 
 /// [`convert_one`] as an outcome: an error is stored with all its causes, and a panic (a bug
@@ -493,4 +597,82 @@ pub fn run_ingest(
         cache_dir: cache.root().to_path_buf(),
         pruned,
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::dataset::FrameRecord;
+
+    fn frame(tick: u64) -> FrameRecord {
+        FrameRecord {
+            tick,
+            timestamp_ns: tick as i64,
+            points: vec![[0.0; 3]; 4],
+            colors: None,
+            state: [0.0; crate::action::STATE_DIM],
+            action: vec![0.0; 10],
+        }
+    }
+
+    fn source() -> SourceInfo {
+        SourceInfo {
+            path: "bag".into(),
+            sha256: "00".repeat(32),
+            size_bytes: 7,
+        }
+    }
+
+    /// Frames are held while the hash runs; once it is in and names an existing part, the next
+    /// frame stops pass 2 and the gate's outcome is the skip (the frames held are dropped); a
+    /// failed hash is the outcome whatever pass 2 did.
+    #[test]
+    fn the_hash_gate_holds_frames_until_the_hash_decides() {
+        for hash_ok in [true, false] {
+            let (release, wait) = std::sync::mpsc::channel::<()>();
+            std::thread::scope(|scope| {
+                let mut gate = HashGate {
+                    hash: Some(scope.spawn(move || {
+                        wait.recv().unwrap();
+                        if hash_ok {
+                            Ok(source())
+                        } else {
+                            Err(crate::dataset::DatasetError::io(
+                                Path::new("bag"),
+                                std::io::Error::other("unreadable"),
+                            ))
+                        }
+                    })),
+                    held: Vec::new(),
+                    open: None,
+                };
+                let mut opened = 0;
+                for k in 0..3 {
+                    gate.push(frame(k), |_| unreachable!("the hash is not in"))
+                        .unwrap();
+                }
+                assert_eq!(gate.held.len(), 3);
+                release.send(()).unwrap();
+                while !gate.hash.as_ref().unwrap().is_finished() {
+                    std::thread::yield_now();
+                }
+                let stopped = gate.push(frame(3), |s| {
+                    opened += 1;
+                    assert_eq!(s, source());
+                    Ok(None)
+                });
+                assert!(stopped.is_err());
+                assert_eq!(opened, usize::from(hash_ok));
+                gate.wait(|_| unreachable!("the gate is open"));
+                match gate.open.take() {
+                    Some(Ok((s, None))) => assert!(hash_ok && s == source()),
+                    Some(Err(e)) => {
+                        assert!(!hash_ok);
+                        assert!(crate::error_text::chain(&e).contains("unreadable"), "{e}");
+                    }
+                    other => panic!("{:?}", other.map(|r| r.map(|(s, _)| s))),
+                }
+            });
+        }
+    }
 }

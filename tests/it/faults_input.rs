@@ -1246,7 +1246,8 @@ fn frame_workers_change_no_byte_and_no_error() {
         }
     }
     // A re-run skips the bag whether the hash index knows it or, touched, it is hashed again
-    // beside pass 1 (frame workers to spare): its part exists either way.
+    // beside passes 1 and 2 (frame workers to spare; pass 2 stops once the hash is in): its
+    // part exists either way.
     let opts = IngestOptions {
         jobs: 3,
         ..IngestOptions::default()
