@@ -75,14 +75,25 @@ type LowerFn = fn(&mut [f64], &[f32], &[f32], &[f32], &[u32], [f64; 3]) -> (f64,
 /// Lanes of the loops below: two AVX2 vectors of f64.
 const LANES: usize = 8;
 
-/// The one loop body: the expression of `dist2(q, p)`, branch-free so that it vectorizes, with the
+/// One point of the loop: `m = min(m, dist2(q, p))`, then `best = max(best, m)`, branch-free.
+#[inline(always)]
+fn lower_one(m: &mut f64, x: f32, y: f32, z: f32, p: [f64; 3], best: &mut f64) {
+    let dx = f64::from(x) - p[0];
+    let dy = f64::from(y) - p[1];
+    let dz = f64::from(z) - p[2];
+    let d = dx * dx + dy * dy + dz * dz;
+    let nm = if d < *m { d } else { *m };
+    *m = nm;
+    *best = if nm > *best { nm } else { *best };
+}
+
+/// The plain loop: the expression of `dist2(q, p)`, branch-free so that it vectorizes, with the
 /// running maximum kept per lane (a plain max reduction over f64 does not vectorize without
 /// fast-math; lane arrays do); then, as branch-free, the lowest original index at that maximum
 /// (Morton order is not index order, and ties go to the lowest index as in the reference). Wider
 /// vectors change nothing in the result: every lane does the same IEEE operations (no FMA: Rust
 /// never contracts a * b + c), and max and min are exact.
-#[inline(always)]
-fn lower_body(
+fn lower_generic(
     md: &mut [f64],
     xs: &[f32],
     ys: &[f32],
@@ -90,16 +101,6 @@ fn lower_body(
     idx: &[u32],
     p: [f64; 3],
 ) -> (f64, u32) {
-    #[inline(always)]
-    fn one(m: &mut f64, x: f32, y: f32, z: f32, p: [f64; 3], best: &mut f64) {
-        let dx = f64::from(x) - p[0];
-        let dy = f64::from(y) - p[1];
-        let dz = f64::from(z) - p[2];
-        let d = dx * dx + dy * dy + dz * dz;
-        let nm = if d < *m { d } else { *m };
-        *m = nm;
-        *best = if nm > *best { nm } else { *best };
-    }
     let mut best = [-1.0f64; LANES];
     let full = md.len() / LANES * LANES;
     let (md_main, md_rest) = md.split_at_mut(full);
@@ -110,11 +111,11 @@ fn lower_body(
         .zip(zs.chunks_exact(LANES))
     {
         for l in 0..LANES {
-            one(&mut m[l], x[l], y[l], z[l], p, &mut best[l]);
+            lower_one(&mut m[l], x[l], y[l], z[l], p, &mut best[l]);
         }
     }
     for (k, m) in md_rest.iter_mut().enumerate() {
-        one(m, xs[full + k], ys[full + k], zs[full + k], p, &mut best[k]);
+        lower_one(m, xs[full + k], ys[full + k], zs[full + k], p, &mut best[k]);
     }
     let best = best.iter().fold(-1.0, |a, &b| if b > a { b } else { a });
     if best < 0.0 {
@@ -135,18 +136,7 @@ fn lower_body(
     (best, low.iter().fold(NONE, |a, &b| a.min(b)))
 }
 
-fn lower_generic(
-    md: &mut [f64],
-    xs: &[f32],
-    ys: &[f32],
-    zs: &[f32],
-    idx: &[u32],
-    p: [f64; 3],
-) -> (f64, u32) {
-    lower_body(md, xs, ys, zs, idx, p)
-}
-
-/// [`lower_body`] in AVX2 intrinsics, 4 f64 lanes: the same IEEE operations in the same order
+/// [`lower_generic`] in AVX2 intrinsics, 4 f64 lanes: the same IEEE operations in the same order
 /// (`((dx·dx + dy·dy) + dz·dz)`, separate multiplies and adds, no FMA), `min_pd(d, m)` =
 /// `d < m ? d : m` and `max_pd(a, b)` = `a > b ? a : b` as in the plain loop, so its results are
 /// bit-identical (a test checks it on every leaf length). LLVM's own vectorization of the lane
@@ -201,13 +191,7 @@ fn lower_avx2(
     unsafe { _mm256_storeu_pd(lanes.as_mut_ptr(), best4) };
     let mut best = lanes.iter().fold(-1.0, |a, &b| if b > a { b } else { a });
     for k in full..n {
-        let dx = f64::from(xs[k]) - p[0];
-        let dy = f64::from(ys[k]) - p[1];
-        let dz = f64::from(zs[k]) - p[2];
-        let d = dx * dx + dy * dy + dz * dz;
-        let nm = if d < md[k] { d } else { md[k] };
-        md[k] = nm;
-        best = if nm > best { nm } else { best };
+        lower_one(&mut md[k], xs[k], ys[k], zs[k], p, &mut best);
     }
     if best < 0.0 {
         return (-1.0, NONE);

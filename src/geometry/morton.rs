@@ -52,41 +52,26 @@ fn bounds(points: &[[f32; 3]]) -> ([f32; 3], [f32; 3]) {
     out
 }
 
-/// The buffers of [`morton_order_into`], kept by a caller that orders many clouds (the FPS of
-/// every ingest frame) so that no cloud-sized buffer is allocated per call.
-#[derive(Debug, Default)]
-pub(crate) struct MortonScratch {
-    keys: Vec<u64>,
-    tmp: Vec<u64>,
-    count: Vec<usize>,
-}
-
-/// Point order by Morton code of the points quantized over their bounding box; equal codes keep
-/// index order (stable LSD radix sort). Any order is correct; this one makes leaves compact.
-pub(crate) fn morton_order(points: &[[f32; 3]]) -> Vec<u32> {
-    let mut order = Vec::new();
-    morton_order_into(points, &mut MortonScratch::default(), &mut order);
-    order
-}
-
-/// [`morton_order`] into `order` (cleared first), with reused buffers.
-pub(crate) fn morton_order_into(
-    points: &[[f32; 3]],
-    scratch: &mut MortonScratch,
-    order: &mut Vec<u32>,
-) {
-    let (lo, hi) = bounds(points);
-    let cells = ((1u32 << MORTON_BITS) - 1) as f32;
+/// Per-axis scale from a coordinate to its cell number on a grid of `cells + 1` cells per axis
+/// over the box `lo..hi` (0 on an axis with no extent: every point in cell 0).
+fn grid_scale(lo: [f32; 3], hi: [f32; 3], cells: f32) -> [f32; 3] {
     // f32 is plenty for a cell number; extents are finite differences of finite values.
-    let scale = [0, 1, 2].map(|a| {
+    [0, 1, 2].map(|a| {
         let ext = hi[a] - lo[a];
         if ext > 0.0 && ext.is_finite() {
             cells / ext
         } else {
             0.0
         }
-    });
-    let MortonScratch { keys, tmp, count } = scratch;
+    })
+}
+
+/// Point order by Morton code of the points quantized over their bounding box; equal codes keep
+/// index order (stable LSD radix sort). Any order is correct; this one makes leaves compact.
+pub(crate) fn morton_order(points: &[[f32; 3]]) -> Vec<u32> {
+    let (lo, hi) = bounds(points);
+    let scale = grid_scale(lo, hi, ((1u32 << MORTON_BITS) - 1) as f32);
+    let (mut keys, mut tmp, mut count) = (Vec::new(), Vec::new(), Vec::new());
     // (code << 32) | index: sorting by the code digits only keeps equal codes in index order.
     keys.clear();
     keys.extend(points.iter().enumerate().map(|(i, p)| {
@@ -122,10 +107,9 @@ pub(crate) fn morton_order_into(
             tmp[count[d]] = k;
             count[d] += 1;
         }
-        std::mem::swap(keys, tmp);
+        std::mem::swap(&mut keys, &mut tmp);
     }
-    order.clear();
-    order.extend(keys.iter().map(|&k| k as u32));
+    keys.iter().map(|&k| k as u32).collect()
 }
 
 /// The buffers of [`cell_order_soa`], kept by a caller that orders many clouds.
@@ -140,7 +124,7 @@ pub(crate) struct CellScratch {
 /// counting-sort pass over cells of `bits` per axis (the FPS tree picks them so that a cell holds
 /// a few points: its leaves are runs of whole cells, and the order inside a cell, index order,
 /// does not change a leaf's box); equal cells keep index order. Any order is correct for the FPS
-/// tree; this one is cheaper than [`morton_order_into`]'s two 12-bit passes over 24-bit codes and
+/// tree; this one is cheaper than [`morton_order`]'s two 12-bit passes over 24-bit codes and
 /// the gather after them (issue 13: the tree's build was 40% of an FPS of 256 of 150k points).
 pub(crate) fn cell_order_soa(
     points: &[[f32; 3]],
@@ -152,15 +136,7 @@ pub(crate) fn cell_order_soa(
     let bits = bits.clamp(1, MORTON_BITS);
     let (lo, hi) = bounds(points);
     let top = (1u32 << bits) - 1;
-    let cells = top as f32;
-    let scale = [0, 1, 2].map(|a| {
-        let ext = hi[a] - lo[a];
-        if ext > 0.0 && ext.is_finite() {
-            cells / ext
-        } else {
-            0.0
-        }
-    });
+    let scale = grid_scale(lo, hi, top as f32);
     let CellScratch { codes, count } = scratch;
     codes.clear();
     codes.extend(points.iter().map(|p| {

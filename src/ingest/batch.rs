@@ -256,15 +256,16 @@ fn convert_one(input: &Input, run: &Run) -> Result<(SourceInfo, BagStatus), Inge
         None if run.plan.frame_workers() > 1 => return convert_while_hashing(input, run),
         None => run.cache.source_info(path)?,
     };
-    let Some(mut part) = open_part(input, run, source.clone())? else {
-        return Ok((source_named(input, source), BagStatus::Skipped));
+    let (source, mut part) = match open_part(input, run, source)? {
+        (source, Some(part)) => (source, part),
+        (source, None) => return Ok((source, BagStatus::Skipped)),
     };
     let ep = run
         .plan
         .prepare_bag(path)?
         .stream(|| run.progress.frame_done(path), |f| Ok(part.push(f)?))?;
     let status = finish_part(path, part, ep)?;
-    Ok((source_named(input, source), status))
+    Ok((source, status))
 }
 
 /// An input not in the hash index, with threads to spare (one bag on several cores): the hash
@@ -295,9 +296,9 @@ fn convert_while_hashing(input: &Input, run: &Run) -> Result<(SourceInfo, BagSta
                     part.push(f)?;
                 }
                 let status = finish_part(path, part, streamed?)?;
-                Ok((source_named(input, source), status))
+                Ok((source, status))
             }
-            Some(Ok((source, None))) => Ok((source_named(input, source), BagStatus::Skipped)),
+            Some(Ok((source, None))) => Ok((source, BagStatus::Skipped)),
             Some(Err(e)) => Err(e),
             None => unreachable!("HashGate::wait always opens the gate"),
         }
@@ -313,7 +314,8 @@ struct HashGate<'scope> {
     open: Option<Result<(SourceInfo, Option<IngestPartWriter>), IngestError>>,
 }
 
-type OpenPart = Result<Option<IngestPartWriter>, IngestError>;
+/// The source as recorded in the run and its part's writer (`None`: the part exists).
+type OpenPart = Result<(SourceInfo, Option<IngestPartWriter>), IngestError>;
 
 impl HashGate<'_> {
     /// Waits for the hash (if not in yet) and opens the part with it.
@@ -325,11 +327,7 @@ impl HashGate<'_> {
         let hashed = hash
             .join()
             .unwrap_or_else(|payload| std::panic::resume_unwind(payload));
-        self.open = Some(
-            hashed
-                .map_err(IngestError::from)
-                .and_then(|s| Ok((s.clone(), open(s)?))),
-        );
+        self.open = Some(hashed.map_err(IngestError::from).and_then(open));
     }
 
     /// One finished frame: held while the hash runs, then written to the part. An error stops
@@ -363,23 +361,24 @@ impl HashGate<'_> {
     }
 }
 
-/// The part `source` (as named in the run) goes to, open for writing, or `None` when it exists.
+/// `source` named as in the run, and the part it goes to open for writing (`None`: it exists).
 fn open_part(input: &Input, run: &Run, source: SourceInfo) -> OpenPart {
     let source = source_named(input, source);
     let key = PartKey::of(&source, run.prov)?;
     if part_exists(run.cache, &key)? {
-        return Ok(None);
+        return Ok((source, None));
     }
     // Frames go to the part's writer as they are made (issue 12 item 5); an error or an
     // empty episode drops the unfinished part (it is atomic).
-    Ok(Some(IngestPartWriter::create(
+    let part = IngestPartWriter::create(
         run.cache,
         run.prov,
         &shape_of(run.pipeline),
         run.pipeline.ingest.rate_hz,
         &run.pipeline.ingest.task,
         &source,
-    )?))
+    )?;
+    Ok((source, Some(part)))
 }
 
 /// `source` recorded under the input's name ([`input_name`]).
@@ -659,7 +658,7 @@ mod tests {
                 let stopped = gate.push(frame(3), |s| {
                     opened += 1;
                     assert_eq!(s, source());
-                    Ok(None)
+                    Ok((s, None))
                 });
                 assert!(stopped.is_err());
                 assert_eq!(opened, usize::from(hash_ok));
