@@ -3,7 +3,7 @@
 //! both coordinate sets: FPS runs on the camera-frame ones, so its picks cannot depend on the
 //! extrinsic, while the dataset stores the base-frame ones.
 
-use super::deproject::{CameraPoints, Deprojector, Depth};
+use super::deproject::{CameraPoints, Deprojector, Depth, DepthRange};
 use super::error::CloudError;
 
 /// Largest deviation of `R R^T` from the identity (and of det R from 1) accepted as a rotation:
@@ -110,14 +110,15 @@ impl CropBox {
     }
 
     /// Inclusive test of the stored f32 base-frame point, compared in f64 (so every point the
-    /// dataset stores lies inside the box as written).
+    /// dataset stores lies inside the box as written). Branch-free (`&`), so that the crop's
+    /// row loop vectorizes.
     #[inline]
     pub fn contains(&self, p: [f32; 3]) -> bool {
         let inside = |a: usize| {
             let v = f64::from(p[a]);
-            v >= self.min[a] && v <= self.max[a]
+            (v >= self.min[a]) & (v <= self.max[a])
         };
-        inside(0) && inside(1) && inside(2)
+        inside(0) & inside(1) & inside(2)
     }
 }
 
@@ -147,18 +148,6 @@ impl CroppedCloud {
         self.pixel.clear();
         self.pixel.reserve(points);
     }
-
-    /// Transforms one camera point and keeps it when it is inside `bbox`: the crop step of both
-    /// [`transform_and_crop`] and [`deproject_and_crop_into`].
-    #[inline(always)]
-    fn keep_if_inside(&mut self, cam: [f32; 3], pixel: u32, extrinsic: &Extrinsic, bbox: &CropBox) {
-        let base = extrinsic.apply(cam);
-        if bbox.contains(base) {
-            self.cam.push(cam);
-            self.base.push(base);
-            self.pixel.push(pixel);
-        }
-    }
 }
 
 /// Transforms every camera point to the base frame and keeps those inside `bbox`.
@@ -178,7 +167,12 @@ pub fn transform_and_crop(
     }
     let mut out = CroppedCloud::default();
     for (&cam, &pixel) in points.xyz.iter().zip(&points.pixel) {
-        out.keep_if_inside(cam, pixel, extrinsic, bbox);
+        let base = extrinsic.apply(cam);
+        if bbox.contains(base) {
+            out.cam.push(cam);
+            out.base.push(base);
+            out.pixel.push(pixel);
+        }
     }
     Ok(out)
 }
@@ -186,7 +180,10 @@ pub fn transform_and_crop(
 /// Deprojects `depth`, transforms and crops in one pass over the image, into `out` (cleared
 /// first; its buffers are reused, so a caller that keeps `out` allocates nothing per frame).
 /// The same points in the same order as [`Deprojector::deproject`] then [`transform_and_crop`]
-/// (issue 13 item 2: no camera-point list between the two).
+/// (issue 13 item 2: no camera-point list between the two). Row by row: [`RowPoints::fill`]
+/// computes every pixel's camera and base point and whether it is kept, branch-free so that it
+/// vectorizes (the same IEEE operations per pixel as the two-step chain, so the same points),
+/// then the kept ones are appended.
 pub fn deproject_and_crop_into(
     deprojector: &Deprojector,
     depth: Depth<'_>,
@@ -197,7 +194,175 @@ pub fn deproject_and_crop_into(
     extrinsic.validate()?;
     bbox.validate()?;
     out.clear_for(deprojector.intrinsics().pixel_count()?);
-    deprojector.for_each_point(depth, |cam, pixel| {
-        out.keep_if_inside(cam, pixel, extrinsic, bbox);
+    let xs = &deprojector.tables().xs;
+    let range = deprojector.range();
+    let mut row = RowPoints::new(xs.len());
+    let fill = pick_fill();
+    deprojector.for_each_row(depth, |v, yv, zs| {
+        fill(&mut row, xs, yv, zs, &range, extrinsic, bbox);
+        // v * width + u < width * height <= u32::MAX (checked by pixel_count).
+        let first = (v * xs.len()) as u32;
+        row.append_kept(zs, first, out);
     })
+}
+
+/// One image row's points as structure of arrays: camera x, y (z is the depth row), base
+/// x, y, z, and whether the pixel is kept.
+struct RowPoints {
+    cam: [Vec<f32>; 2],
+    base: [Vec<f32>; 3],
+    keep: Vec<bool>,
+}
+
+type FillFn = fn(&mut RowPoints, &[f32], f32, &[f32], &DepthRange, &Extrinsic, &CropBox);
+
+impl RowPoints {
+    fn new(width: usize) -> Self {
+        let zeros = || vec![0.0f32; width];
+        Self {
+            cam: [zeros(), zeros()],
+            base: [zeros(), zeros(), zeros()],
+            keep: vec![false; width],
+        }
+    }
+
+    /// Every pixel of the row: `(xs[u] z, yv z, z)`, its base point ([`Extrinsic::apply`]) and
+    /// kept = depth in range and base point in the box.
+    #[inline(always)]
+    fn fill(
+        &mut self,
+        xs: &[f32],
+        yv: f32,
+        zs: &[f32],
+        range: &DepthRange,
+        extrinsic: &Extrinsic,
+        bbox: &CropBox,
+    ) {
+        let [cx, cy] = &mut self.cam;
+        let [bx, by, bz] = &mut self.base;
+        let n = xs.len().min(zs.len());
+        let (cx, cy, bx, by, bz, keep) = (
+            &mut cx[..n],
+            &mut cy[..n],
+            &mut bx[..n],
+            &mut by[..n],
+            &mut bz[..n],
+            &mut self.keep[..n],
+        );
+        for u in 0..n {
+            let z = zs[u];
+            let cam = [xs[u] * z, yv * z, z];
+            let base = extrinsic.apply(cam);
+            (cx[u], cy[u]) = (cam[0], cam[1]);
+            (bx[u], by[u], bz[u]) = (base[0], base[1], base[2]);
+            keep[u] = range.accepts(z) & bbox.contains(base);
+        }
+    }
+
+    /// Appends the kept pixels of the row (pixel indices from `first`) to `out`. (A branch-free
+    /// version, writing every pixel to the next free slot, measured no faster: the appends are
+    /// bound by the stores of the kept points, 28 bytes each.)
+    fn append_kept(&self, zs: &[f32], first: u32, out: &mut CroppedCloud) {
+        let [cx, cy] = &self.cam;
+        let [bx, by, bz] = &self.base;
+        for (u, &keep) in self.keep.iter().enumerate() {
+            if keep {
+                out.cam.push([cx[u], cy[u], zs[u]]);
+                out.base.push([bx[u], by[u], bz[u]]);
+                out.pixel.push(first + u as u32);
+            }
+        }
+    }
+}
+
+/// [`RowPoints::fill`] compiled for AVX2 (4 f64 lanes) where the CPU has it: the same
+/// operations lane by lane, so the same points as the baseline (SSE2) build.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+fn fill_avx2(
+    row: &mut RowPoints,
+    xs: &[f32],
+    yv: f32,
+    zs: &[f32],
+    range: &DepthRange,
+    extrinsic: &Extrinsic,
+    bbox: &CropBox,
+) {
+    row.fill(xs, yv, zs, range, extrinsic, bbox);
+}
+
+/// The widest row fill this CPU runs.
+fn pick_fill() -> FillFn {
+    #[cfg(target_arch = "x86_64")]
+    if std::arch::is_x86_feature_detected!("avx2") {
+        // SAFETY: the CPU supports AVX2 (just detected), the only requirement of `fill_avx2`.
+        return |row, xs, yv, zs, range, e, bbox| unsafe {
+            fill_avx2(row, xs, yv, zs, range, e, bbox)
+        };
+    }
+    |row, xs, yv, zs, range, e, bbox| row.fill(xs, yv, zs, range, e, bbox)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand::{RngExt, SeedableRng};
+    use rand_chacha::ChaCha8Rng;
+
+    /// The plain row fill and the one this CPU runs (AVX2 where it has it) give the same bits,
+    /// and both the per-point definition: in range, `Extrinsic::apply`, `CropBox::contains`.
+    #[test]
+    fn row_fills_equal_the_per_point_definition() {
+        let mut rng = ChaCha8Rng::seed_from_u64(11);
+        let range = DepthRange::new(0.3, 2.5).unwrap();
+        let (c, s) = (0.4f64.cos(), 0.4f64.sin());
+        let e = Extrinsic::new(
+            [[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]],
+            [0.2, -0.1, 0.05],
+        )
+        .unwrap();
+        let bbox = CropBox::new([-0.6, -0.5, 0.2], [0.7, 0.4, 2.2]).unwrap();
+        for n in [1, 3, 4, 7, 8, 31, 640] {
+            let xs: Vec<f32> = (0..n).map(|_| rng.random_range(-0.6..0.6)).collect();
+            let zs: Vec<f32> = (0..n)
+                .map(|u| match u % 9 {
+                    0 => 0.0,
+                    1 => f32::NAN,
+                    2 => f32::INFINITY,
+                    3 => 0.3, // the range's ends are inclusive
+                    4 => 2.5,
+                    _ => rng.random_range(0.1..3.0),
+                })
+                .collect();
+            let yv = rng.random_range(-0.4..0.4);
+            let (mut plain, mut fast) = (RowPoints::new(n), RowPoints::new(n));
+            plain.fill(&xs, yv, &zs, &range, &e, &bbox);
+            pick_fill()(&mut fast, &xs, yv, &zs, &range, &e, &bbox);
+            let bits = |r: &RowPoints| {
+                let mut v: Vec<u32> = r
+                    .cam
+                    .iter()
+                    .chain(&r.base)
+                    .flatten()
+                    .map(|x| x.to_bits())
+                    .collect();
+                v.extend(r.keep.iter().map(|&k| u32::from(k)));
+                v
+            };
+            assert_eq!(bits(&plain), bits(&fast), "{n}");
+            for u in 0..n {
+                let cam = [xs[u] * zs[u], yv * zs[u], zs[u]];
+                let base = e.apply(cam);
+                let keep = zs[u] != 0.0
+                    && zs[u].is_finite()
+                    && (0.3..=2.5).contains(&f64::from(zs[u]))
+                    && bbox.contains(base);
+                assert_eq!(fast.keep[u], keep, "{n} {u}");
+                if keep {
+                    assert_eq!([fast.cam[0][u], fast.cam[1][u]], [cam[0], cam[1]]);
+                    assert_eq!([fast.base[0][u], fast.base[1][u], fast.base[2][u]], base);
+                }
+            }
+        }
+    }
 }

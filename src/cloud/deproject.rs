@@ -95,11 +95,12 @@ impl DepthRange {
         }
     }
 
-    /// `z` is finite, non-zero and inside the range (NaN fails every comparison).
+    /// `z` is finite, non-zero and inside the range (NaN fails every comparison). `&`, not
+    /// `&&`: branch-free, so that the crop's row loop vectorizes.
     #[inline]
-    fn accepts(&self, z: f32) -> bool {
+    pub(crate) fn accepts(&self, z: f32) -> bool {
         let z64 = f64::from(z);
-        z != 0.0 && z64 >= self.min_m && z64 <= self.max_m && z.is_finite()
+        (z != 0.0) & (z64 >= self.min_m) & (z64 <= self.max_m) & z.is_finite()
     }
 }
 
@@ -164,13 +165,34 @@ impl Deprojector {
         Ok(out)
     }
 
-    /// Calls `f(camera point, pixel index)` for every valid depth pixel, in row-major order: the
-    /// one deprojection loop, which [`Deprojector::deproject`] collects and
-    /// [`super::crop::deproject_and_crop_into`] crops on the fly.
+    /// Calls `f(camera point, pixel index)` for every valid depth pixel, in row-major order
+    /// ([`Deprojector::deproject`] collects them).
     pub fn for_each_point(
         &self,
         depth: Depth<'_>,
-        f: impl FnMut([f32; 3], u32),
+        mut f: impl FnMut([f32; 3], u32),
+    ) -> Result<(), CloudError> {
+        let w = self.intrinsics.width as usize;
+        self.for_each_row(depth, |v, yv, zs| {
+            for (u, (&xu, &z)) in self.tables.xs.iter().zip(zs).enumerate() {
+                if self.range.accepts(z) {
+                    // v * w + u < width * height <= u32::MAX (checked by pixel_count).
+                    f([xu * z, yv * z, z], (v * w + u) as u32);
+                }
+            }
+        })
+    }
+
+    /// Calls `row(v, ys[v], z)` for every row v of the image with the row's depths in metres
+    /// (before the range check): the one place depth values are decoded, shared by
+    /// [`Deprojector::for_each_point`] and [`super::crop::deproject_and_crop_into`]. u16 depth
+    /// is `z = f32(raw) / f32(depth_scale)`, a division rather than a multiplication by the
+    /// reciprocal so that the last bit is the reference's (raw 0 gives 0, which no range
+    /// accepts); a row is decoded into one buffer of `width` values in a loop that vectorizes.
+    pub(crate) fn for_each_row(
+        &self,
+        depth: Depth<'_>,
+        mut row: impl FnMut(usize, f32, &[f32]),
     ) -> Result<(), CloudError> {
         let (width, height) = (self.intrinsics.width, self.intrinsics.height);
         let expected = self.intrinsics.pixel_count()?;
@@ -186,77 +208,74 @@ impl Deprojector {
             Depth::F32(_) | Depth::F32Rows { .. } => 1.0,
         };
         let w = width as usize;
-        // z of pixel (v, u); 0 (invalid whatever the range says) for a raw 0. z = f32(raw) /
-        // f32(depth_scale): a division, not a multiplication by the reciprocal, so the last bit
-        // is the reference's. Sizes were checked above, so no index is out of range; `get`
-        // keeps that a 0 (invalid) rather than a panic all the same.
-        let u16_z = |raw: u16| {
-            if raw == 0 {
-                0.0
-            } else {
-                f32::from(raw) / scale
-            }
+        let ys = &self.tables.ys;
+        let mut z = vec![0.0f32; w];
+        // Sizes were checked above, so every row below is whole; `get` keeps a short one an
+        // error rather than a panic all the same.
+        let short = |step: usize, len: usize| CloudError::DepthRowsTooShort {
+            width,
+            height,
+            step,
+            len,
         };
         match depth {
             Depth::U16 { data, .. } => {
-                self.walk(|v, u| data.get(v * w + u).map_or(0.0, |&raw| u16_z(raw)), f)
+                for (v, (raw, &yv)) in data.chunks_exact(w).zip(ys).enumerate() {
+                    for (z, &raw) in z.iter_mut().zip(raw) {
+                        *z = f32::from(raw) / scale;
+                    }
+                    row(v, yv, &z);
+                }
             }
-            Depth::F32(data) => self.walk(|v, u| data.get(v * w + u).copied().unwrap_or(0.0), f),
+            Depth::F32(data) => {
+                for (v, (zs, &yv)) in data.chunks_exact(w).zip(ys).enumerate() {
+                    row(v, yv, zs);
+                }
+            }
             Depth::U16Rows {
                 rows,
                 step,
                 big_endian,
                 ..
-            } => self.walk(
-                |v, u| {
-                    let i = v * step + 2 * u;
-                    rows.get(i..i + 2).map_or(0.0, |b| {
+            } => {
+                for (v, &yv) in ys.iter().enumerate() {
+                    let bytes = rows
+                        .get(v * step..v * step + 2 * w)
+                        .ok_or_else(|| short(step, rows.len()))?;
+                    for (z, b) in z.iter_mut().zip(bytes.chunks_exact(2)) {
                         let b = [b[0], b[1]];
-                        u16_z(if big_endian {
+                        let raw = if big_endian {
                             u16::from_be_bytes(b)
                         } else {
                             u16::from_le_bytes(b)
-                        })
-                    })
-                },
-                f,
-            ),
+                        };
+                        *z = f32::from(raw) / scale;
+                    }
+                    row(v, yv, &z);
+                }
+            }
             Depth::F32Rows {
                 rows,
                 step,
                 big_endian,
-            } => self.walk(
-                |v, u| {
-                    let i = v * step + 4 * u;
-                    rows.get(i..i + 4).map_or(0.0, |b| {
+            } => {
+                for (v, &yv) in ys.iter().enumerate() {
+                    let bytes = rows
+                        .get(v * step..v * step + 4 * w)
+                        .ok_or_else(|| short(step, rows.len()))?;
+                    for (z, b) in z.iter_mut().zip(bytes.chunks_exact(4)) {
                         let b = [b[0], b[1], b[2], b[3]];
-                        if big_endian {
+                        *z = if big_endian {
                             f32::from_be_bytes(b)
                         } else {
                             f32::from_le_bytes(b)
-                        }
-                    })
-                },
-                f,
-            ),
-        }
-        Ok(())
-    }
-
-    /// The pixel loop over `z_at(v, u)`, monomorphized per depth layout.
-    #[inline(always)]
-    fn walk(&self, z_at: impl Fn(usize, usize) -> f32, mut f: impl FnMut([f32; 3], u32)) {
-        let w = self.intrinsics.width as usize;
-        for (v, &yv) in self.tables.ys.iter().enumerate() {
-            for (u, &xu) in self.tables.xs.iter().enumerate() {
-                let z = z_at(v, u);
-                if !self.range.accepts(z) {
-                    continue;
+                        };
+                    }
+                    row(v, yv, &z);
                 }
-                // v * w + u < width * height <= u32::MAX (checked by pixel_count).
-                f([xu * z, yv * z, z], (v * w + u) as u32);
             }
         }
+        Ok(())
     }
 }
 

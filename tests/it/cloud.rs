@@ -878,6 +878,8 @@ fn depth_rows_and_the_one_pass_crop_equal_the_two_step_chain() {
         .map(|&r| {
             if r % 7 == 0 {
                 f32::NAN
+            } else if r % 11 == 0 {
+                f32::INFINITY
             } else {
                 f32::from(r) / 1000.0
             }
