@@ -194,15 +194,19 @@ pub fn deproject_and_crop_into(
     extrinsic.validate()?;
     bbox.validate()?;
     out.clear_for(deprojector.intrinsics().pixel_count()?);
-    let xs = &deprojector.tables().xs;
-    let range = deprojector.range();
-    let mut row = RowPoints::new(xs.len());
+    let frame = FrameCrop {
+        xs: &deprojector.tables().xs,
+        range: deprojector.range(),
+        extrinsic,
+        bbox,
+    };
+    let width = frame.xs.len();
+    let mut row = RowPoints::new(width);
     let fill = pick_fill();
     deprojector.for_each_row(depth, |v, yv, zs| {
-        fill(&mut row, xs, yv, zs, &range, extrinsic, bbox);
+        fill(&mut row, &frame, yv, zs);
         // v * width + u < width * height <= u32::MAX (checked by pixel_count).
-        let first = (v * xs.len()) as u32;
-        row.append_kept(zs, first, out);
+        row.append_kept(zs, (v * width) as u32, out);
     })
 }
 
@@ -214,7 +218,17 @@ struct RowPoints {
     keep: Vec<bool>,
 }
 
-type FillFn = fn(&mut RowPoints, &[f32], f32, &[f32], &DepthRange, &Extrinsic, &CropBox);
+/// What every row of a frame shares: the column ray table, the depth range, the extrinsic and
+/// the box.
+struct FrameCrop<'a> {
+    xs: &'a [f32],
+    range: DepthRange,
+    extrinsic: &'a Extrinsic,
+    bbox: &'a CropBox,
+}
+
+/// [`RowPoints::fill`] for one row: the frame's setup, `ys[v]` and the row's depths.
+type FillFn = fn(&mut RowPoints, &FrameCrop<'_>, f32, &[f32]);
 
 impl RowPoints {
     fn new(width: usize) -> Self {
@@ -229,15 +243,13 @@ impl RowPoints {
     /// Every pixel of the row: `(xs[u] z, yv z, z)`, its base point ([`Extrinsic::apply`]) and
     /// kept = depth in range and base point in the box.
     #[inline(always)]
-    fn fill(
-        &mut self,
-        xs: &[f32],
-        yv: f32,
-        zs: &[f32],
-        range: &DepthRange,
-        extrinsic: &Extrinsic,
-        bbox: &CropBox,
-    ) {
+    fn fill(&mut self, frame: &FrameCrop<'_>, yv: f32, zs: &[f32]) {
+        let FrameCrop {
+            xs,
+            range,
+            extrinsic,
+            bbox,
+        } = frame;
         let [cx, cy] = &mut self.cam;
         let [bx, by, bz] = &mut self.base;
         let n = xs.len().min(zs.len());
@@ -279,16 +291,8 @@ impl RowPoints {
 /// operations lane by lane, so the same points as the baseline (SSE2) build.
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2")]
-fn fill_avx2(
-    row: &mut RowPoints,
-    xs: &[f32],
-    yv: f32,
-    zs: &[f32],
-    range: &DepthRange,
-    extrinsic: &Extrinsic,
-    bbox: &CropBox,
-) {
-    row.fill(xs, yv, zs, range, extrinsic, bbox);
+fn fill_avx2(row: &mut RowPoints, frame: &FrameCrop<'_>, yv: f32, zs: &[f32]) {
+    row.fill(frame, yv, zs);
 }
 
 /// The widest row fill this CPU runs.
@@ -296,11 +300,9 @@ fn pick_fill() -> FillFn {
     #[cfg(target_arch = "x86_64")]
     if std::arch::is_x86_feature_detected!("avx2") {
         // SAFETY: the CPU supports AVX2 (just detected), the only requirement of `fill_avx2`.
-        return |row, xs, yv, zs, range, e, bbox| unsafe {
-            fill_avx2(row, xs, yv, zs, range, e, bbox)
-        };
+        return |row, frame, yv, zs| unsafe { fill_avx2(row, frame, yv, zs) };
     }
-    |row, xs, yv, zs, range, e, bbox| row.fill(xs, yv, zs, range, e, bbox)
+    |row, frame, yv, zs| row.fill(frame, yv, zs)
 }
 
 #[cfg(test)]
@@ -335,9 +337,15 @@ mod tests {
                 })
                 .collect();
             let yv = rng.random_range(-0.4..0.4);
+            let frame = FrameCrop {
+                xs: &xs,
+                range,
+                extrinsic: &e,
+                bbox: &bbox,
+            };
             let (mut plain, mut fast) = (RowPoints::new(n), RowPoints::new(n));
-            plain.fill(&xs, yv, &zs, &range, &e, &bbox);
-            pick_fill()(&mut fast, &xs, yv, &zs, &range, &e, &bbox);
+            plain.fill(&frame, yv, &zs);
+            pick_fill()(&mut fast, &frame, yv, &zs);
             let bits = |r: &RowPoints| {
                 let mut v: Vec<u32> = r
                     .cam
