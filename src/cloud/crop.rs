@@ -324,6 +324,12 @@ mod tests {
         )
         .unwrap();
         let bbox = CropBox::new([-0.6, -0.5, 0.2], [0.7, 0.4, 2.2]).unwrap();
+        #[cfg(target_arch = "x86_64")]
+        if !std::arch::is_x86_feature_detected!("avx2") {
+            eprintln!(
+                "skipped: the AVX2 fill (no AVX2 on this CPU); the plain fill is checked alone"
+            );
+        }
         for n in [1, 3, 4, 7, 8, 31, 640] {
             let xs: Vec<f32> = (0..n).map(|_| rng.random_range(-0.6..0.6)).collect();
             let zs: Vec<f32> = (0..n)

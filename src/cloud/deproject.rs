@@ -237,46 +237,53 @@ impl Deprojector {
                 step,
                 big_endian,
                 ..
-            } => {
-                for (v, &yv) in ys.iter().enumerate() {
-                    let bytes = rows
-                        .get(v * step..v * step + 2 * w)
-                        .ok_or_else(|| short(step, rows.len()))?;
-                    for (z, b) in z.iter_mut().zip(bytes.chunks_exact(2)) {
-                        let b = [b[0], b[1]];
-                        let raw = if big_endian {
-                            u16::from_be_bytes(b)
-                        } else {
-                            u16::from_le_bytes(b)
-                        };
-                        *z = f32::from(raw) / scale;
-                    }
-                    row(v, yv, &z);
-                }
-            }
+            } => decode_rows(rows, step, ys, &mut z, short, &mut row, |b: [u8; 2]| {
+                let raw = if big_endian {
+                    u16::from_be_bytes(b)
+                } else {
+                    u16::from_le_bytes(b)
+                };
+                f32::from(raw) / scale
+            })?,
             Depth::F32Rows {
                 rows,
                 step,
                 big_endian,
-            } => {
-                for (v, &yv) in ys.iter().enumerate() {
-                    let bytes = rows
-                        .get(v * step..v * step + 4 * w)
-                        .ok_or_else(|| short(step, rows.len()))?;
-                    for (z, b) in z.iter_mut().zip(bytes.chunks_exact(4)) {
-                        let b = [b[0], b[1], b[2], b[3]];
-                        *z = if big_endian {
-                            f32::from_be_bytes(b)
-                        } else {
-                            f32::from_le_bytes(b)
-                        };
-                    }
-                    row(v, yv, &z);
+            } => decode_rows(rows, step, ys, &mut z, short, &mut row, |b: [u8; 4]| {
+                if big_endian {
+                    f32::from_be_bytes(b)
+                } else {
+                    f32::from_le_bytes(b)
                 }
-            }
+            })?,
         }
         Ok(())
     }
+}
+
+/// The byte-row layouts' loop: row v is the `width` samples of `N` bytes at `v * step`, each
+/// decoded to metres by `decode` into `z`, then handed to `row` as in
+/// [`Deprojector::for_each_row`]. A row the bytes cannot hold is `short(step, len)`.
+fn decode_rows<const N: usize>(
+    rows: &[u8],
+    step: usize,
+    ys: &[f32],
+    z: &mut [f32],
+    short: impl Fn(usize, usize) -> CloudError,
+    row: &mut impl FnMut(usize, f32, &[f32]),
+    decode: impl Fn([u8; N]) -> f32,
+) -> Result<(), CloudError> {
+    let w = z.len();
+    for (v, &yv) in ys.iter().enumerate() {
+        let bytes = rows
+            .get(v * step..v * step + N * w)
+            .ok_or_else(|| short(step, rows.len()))?;
+        for (z, &b) in z.iter_mut().zip(bytes.as_chunks::<N>().0) {
+            *z = decode(b);
+        }
+        row(v, yv, z);
+    }
+    Ok(())
 }
 
 /// One-shot [`Deprojector::deproject`] (builds the tables for this call).

@@ -467,6 +467,10 @@ mod tests {
         #[cfg(target_arch = "x86_64")]
         if std::arch::is_x86_feature_detected!("avx2") {
             loops.push(pick_lower());
+        } else {
+            eprintln!(
+                "skipped: the AVX2 loop (no AVX2 on this CPU); the plain loop is checked alone"
+            );
         }
         for len in 1..=LEAF + 2 * LANES + 3 {
             let pts: Vec<[f32; 3]> = (0..len)

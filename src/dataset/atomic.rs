@@ -115,11 +115,11 @@ pub fn create_dir_all(dir: &Path) -> Result<()> {
     fs::create_dir_all(dir).map_err(|e| DatasetError::io(dir, e))
 }
 
-/// Removes a directory tree if it exists.
-pub fn remove_dir_all_if_exists(dir: &Path) -> Result<()> {
+/// Removes a directory tree if it exists; returns whether it did.
+pub fn remove_dir_all_if_exists(dir: &Path) -> Result<bool> {
     match fs::remove_dir_all(dir) {
-        Ok(()) => Ok(()),
-        Err(e) if e.kind() == std::io::ErrorKind::NotFound => Ok(()),
+        Ok(()) => Ok(true),
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => Ok(false),
         Err(e) => Err(DatasetError::io(dir, e)),
     }
 }

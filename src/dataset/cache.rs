@@ -322,11 +322,7 @@ impl Cache {
         // 40-150 ms right after a large tree was deleted (the journal's commit), on every run.
         let mut removed = false;
         for d in LEGACY_TEMP_DIRS {
-            let dir = out.join(d);
-            if dir.symlink_metadata().is_ok() {
-                remove_dir_all_if_exists(&dir)?;
-                removed = true;
-            }
+            removed |= remove_dir_all_if_exists(&out.join(d))?;
         }
         if removed {
             sync_dir(out)?;

@@ -305,17 +305,17 @@ fn convert_while_hashing(input: &Input, run: &Run) -> Result<(SourceInfo, BagSta
     })
 }
 
+/// The source as recorded in the run and its part's writer (`None`: the part exists).
+type OpenPart = Result<(SourceInfo, Option<IngestPartWriter>), IngestError>;
+
 /// Frames of a bag whose input is still being hashed (see [`convert_while_hashing`]).
 struct HashGate<'scope> {
     hash: Option<std::thread::ScopedJoinHandle<'scope, crate::dataset::Result<SourceInfo>>>,
     held: Vec<crate::dataset::FrameRecord>,
-    /// Once the hash is in: the source and its part's writer (`None`: the part exists), or the
-    /// error the hash or the writer gave.
-    open: Option<Result<(SourceInfo, Option<IngestPartWriter>), IngestError>>,
+    /// Once the hash is in: the source and its part's writer, or the error the hash or the
+    /// writer gave.
+    open: Option<OpenPart>,
 }
-
-/// The source as recorded in the run and its part's writer (`None`: the part exists).
-type OpenPart = Result<(SourceInfo, Option<IngestPartWriter>), IngestError>;
 
 impl HashGate<'_> {
     /// Waits for the hash (if not in yet) and opens the part with it.
