@@ -5,6 +5,7 @@
 
 use super::deproject::{CameraPoints, Deprojector, Depth, DepthRange};
 use super::error::CloudError;
+use super::fps_tree::SoaPoints;
 
 /// Largest deviation of `R R^T` from the identity (and of det R from 1) accepted as a rotation:
 /// loose enough for hand-written 4-decimal matrices, tight enough to catch a wrong matrix.
@@ -210,10 +211,147 @@ pub fn deproject_and_crop_into(
     })
 }
 
+/// Side in pixels of the square tiles of [`deproject_and_crop_tiled`]'s order. Measured on five
+/// Redwood frames (~186k cropped points; same picks in every order): the FPS of 256 took
+/// 3.3–3.6 ms of distance updates in 16×16 tiles, 3.5–3.8 in 8×8, 4.3–4.6 in 4×4 and 7.3–7.6 in
+/// row-major order, against 3.0 in the grid-cell order that costs ~2.7 ms to sort.
+pub(crate) const TILE: usize = 16;
+
+/// The cropped cloud of [`deproject_and_crop_tiled`]: camera coordinates in pixel-tile order
+/// with each point's position in the row-major cropped list (`points.idx`, what FPS breaks ties
+/// and starts on), and each point's pixel index. Base-frame coordinates are not kept: the
+/// sampler recomputes them for its picks with the same [`Extrinsic::apply`].
+#[derive(Debug, Default)]
+pub(crate) struct TiledCloud {
+    pub points: SoaPoints,
+    pub pixel: Vec<u32>,
+    /// The band of `TILE` rows being filled (kept here so that no frame allocates it).
+    band: Vec<RowPoints>,
+}
+
+impl TiledCloud {
+    pub fn len(&self) -> usize {
+        self.points.len()
+    }
+
+    /// Appends the kept pixels of `rows` (image rows `v0 ..`, the first kept one at row-major
+    /// position `first`) tile by tile, each tile's rows top to bottom; returns the position
+    /// after the band's last kept pixel. Branch-free: every pixel is written to the next free
+    /// slot and only a kept one advances it (whether a pixel is kept changes at every depth
+    /// edge, a branch on it was mispredicted: whole runs 1.22 -> 1.15 s, issue 13).
+    fn append_band(&mut self, rows: &[RowPoints], v0: usize, width: usize, first: u32) -> u32 {
+        let mut next = [0u32; TILE];
+        let mut end = first;
+        for (r, row) in rows.iter().enumerate() {
+            next[r] = end;
+            end += row.keep[..width].iter().map(|&k| u32::from(k)).sum::<u32>();
+        }
+        let added = (end - first) as usize;
+        let SoaPoints { xs, ys, zs, idx } = &mut self.points;
+        let len = idx.len();
+        // One slot past the band's points: the pixels after its last kept one are written there.
+        for v in [&mut *xs, &mut *ys, &mut *zs] {
+            v.reserve(added + 1);
+        }
+        idx.reserve(added + 1);
+        self.pixel.reserve(added + 1);
+        let (sx, sy, sz) = (
+            &mut xs.spare_capacity_mut()[..=added],
+            &mut ys.spare_capacity_mut()[..=added],
+            &mut zs.spare_capacity_mut()[..=added],
+        );
+        let si = &mut idx.spare_capacity_mut()[..=added];
+        let sp = &mut self.pixel.spare_capacity_mut()[..=added];
+        let mut k = 0;
+        for u0 in (0..width).step_by(TILE) {
+            let u1 = (u0 + TILE).min(width);
+            for (r, row) in rows.iter().enumerate() {
+                // (v0 + r) * width + u < width * height <= u32::MAX (checked by pixel_count).
+                let row_first = ((v0 + r) * width) as u32;
+                let [cx, cy] = &row.cam;
+                for u in u0..u1 {
+                    let keep = row.keep[u];
+                    // k <= added: it counts the kept pixels before this one.
+                    let k1 = k.min(added);
+                    sx[k1].write(cx[u]);
+                    sy[k1].write(cy[u]);
+                    sz[k1].write(row.z[u]);
+                    si[k1].write(next[r]);
+                    sp[k1].write(row_first + u as u32);
+                    next[r] += u32::from(keep);
+                    k += usize::from(keep);
+                }
+            }
+        }
+        let k = k.min(added);
+        // SAFETY: slots len .. len + k were written above (slot j by the j-th kept pixel, and
+        // k = added is the number of kept pixels), within the capacity reserved for them.
+        unsafe {
+            for v in [&mut *xs, &mut *ys, &mut *zs] {
+                v.set_len(len + k);
+            }
+            idx.set_len(len + k);
+            self.pixel.set_len(len + k);
+        }
+        end
+    }
+}
+
+/// [`deproject_and_crop_into`]'s points, in `TILE`×`TILE` pixel tiles for the FPS tree (issue
+/// 13): the tree cuts its leaves from runs of this order as it is, where a row-major list would
+/// first be sorted into grid cells. `out.points.idx` sorted back gives exactly
+/// [`deproject_and_crop_into`]'s list (same fill, same kept pixels; a test checks it).
+pub(crate) fn deproject_and_crop_tiled(
+    deprojector: &Deprojector,
+    depth: Depth<'_>,
+    extrinsic: &Extrinsic,
+    bbox: &CropBox,
+    out: &mut TiledCloud,
+) -> Result<(), CloudError> {
+    extrinsic.validate()?;
+    bbox.validate()?;
+    let pixels = deprojector.intrinsics().pixel_count()?;
+    out.points.clear();
+    for v in [&mut out.points.xs, &mut out.points.ys, &mut out.points.zs] {
+        v.reserve(pixels);
+    }
+    out.points.idx.reserve(pixels);
+    out.pixel.clear();
+    out.pixel.reserve(pixels);
+    let frame = FrameCrop {
+        xs: &deprojector.tables().xs,
+        range: deprojector.range(),
+        extrinsic,
+        bbox,
+    };
+    let (width, height) = (frame.xs.len(), deprojector.intrinsics().height as usize);
+    let mut band = std::mem::take(&mut out.band);
+    if band.len() != TILE || band[0].keep.len() != width {
+        band = (0..TILE).map(|_| RowPoints::new(width)).collect();
+    }
+    let fill = pick_fill();
+    let mut kept = 0u32;
+    let result = deprojector.for_each_row(depth, |v, yv, zs| {
+        let r = v % TILE;
+        let row = &mut band[r];
+        fill(row, &frame, yv, zs);
+        row.z[..zs.len()].copy_from_slice(zs);
+        if r == TILE - 1 || v + 1 == height {
+            kept = out.append_band(&band[..=r], v - r, width, kept);
+        }
+    });
+    out.band = band;
+    result
+}
+
 /// One image row's points as structure of arrays: camera x, y (z is the depth row), base
 /// x, y, z, and whether the pixel is kept.
+#[derive(Debug)]
 struct RowPoints {
     cam: [Vec<f32>; 2],
+    /// The row's depths, kept by [`deproject_and_crop_tiled`] for its band (the fill reads
+    /// them from the decoder's buffer).
+    z: Vec<f32>,
     base: [Vec<f32>; 3],
     keep: Vec<bool>,
 }
@@ -235,6 +373,7 @@ impl RowPoints {
         let zeros = || vec![0.0f32; width];
         Self {
             cam: [zeros(), zeros()],
+            z: zeros(),
             base: [zeros(), zeros(), zeros()],
             keep: vec![false; width],
         }
@@ -375,6 +514,55 @@ mod tests {
                 if keep {
                     assert_eq!([fast.cam[0][u], fast.cam[1][u]], [cam[0], cam[1]]);
                     assert_eq!([fast.base[0][u], fast.base[1][u], fast.base[2][u]], base);
+                }
+            }
+        }
+    }
+
+    /// The tiled crop keeps exactly the row-major crop's points, each with its row-major
+    /// position as `idx`, in `TILE`×`TILE` tiles (tiles of a band left to right, a tile's rows
+    /// top to bottom), on an image with a partial band and a partial tile, and reuses its
+    /// buffers from frame to frame (a second, smaller image after a larger one).
+    #[test]
+    fn tiled_crop_is_the_row_major_crop_in_tile_order() {
+        use super::super::intrinsics::Intrinsics;
+        let mut rng = ChaCha8Rng::seed_from_u64(17);
+        let (c, s) = (0.3f64.cos(), 0.3f64.sin());
+        let e = Extrinsic::new(
+            [[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]],
+            [0.1, 0.0, 0.2],
+        )
+        .unwrap();
+        let bbox = CropBox::new([-0.7, -0.6, 0.3], [0.8, 0.5, 2.4]).unwrap();
+        let mut tiled = TiledCloud::default();
+        for (w, h) in [(2 * TILE + 5, 2 * TILE + 3), (TILE + 1, 3), (1, 1)] {
+            let k = Intrinsics::new(w as u32, h as u32, 25.0, 26.0, w as f64 / 2.0, 1.5).unwrap();
+            let d = Deprojector::new(k, DepthRange::new(0.3, 2.5).unwrap()).unwrap();
+            let raw: Vec<u16> = (0..w * h)
+                .map(|_| match rng.random_range(0..6) {
+                    0 => 0,
+                    _ => rng.random_range(200..2800),
+                })
+                .collect();
+            let depth = Depth::U16 {
+                data: &raw,
+                depth_scale: 1000.0,
+            };
+            let mut rows = CroppedCloud::default();
+            deproject_and_crop_into(&d, depth, &e, &bbox, &mut rows).unwrap();
+            deproject_and_crop_tiled(&d, depth, &e, &bbox, &mut tiled).unwrap();
+            let pts = &tiled.points;
+            assert_eq!((pts.len(), tiled.pixel.len()), (rows.len(), rows.len()));
+            let tile_of = |px: u32| {
+                let (v, u) = (px as usize / w, px as usize % w);
+                (v / TILE, u / TILE, v, u)
+            };
+            for k in 0..pts.len() {
+                let i = pts.idx[k] as usize;
+                assert_eq!(pts.point(k), rows.cam[i], "{w}x{h} {k}");
+                assert_eq!(tiled.pixel[k], rows.pixel[i]);
+                if k > 0 {
+                    assert!(tile_of(tiled.pixel[k - 1]) < tile_of(tiled.pixel[k]));
                 }
             }
         }

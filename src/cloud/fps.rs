@@ -10,6 +10,7 @@
 //! with duplicate points) the lowest such index is next, while Open3D would repeat its last pick.
 
 use super::error::CloudError;
+use super::fps_tree::SoaPoints;
 use crate::geometry::dist2;
 
 /// Work counters of one FPS run (to compare the pruning with the reference).
@@ -26,31 +27,42 @@ pub struct FpsStats {
 /// Checks the arguments shared by both versions: `n >= 1`, a non-empty cloud of at most u32::MAX
 /// finite points, `start` in range, `n <= points.len()`.
 pub(crate) fn check_args(points: &[[f32; 3]], n: usize, start: usize) -> Result<(), CloudError> {
-    if n == 0 {
-        return Err(CloudError::ZeroSamples);
-    }
-    if points.is_empty() {
-        return Err(CloudError::EmptyCloud);
-    }
-    if u32::try_from(points.len()).is_err() {
-        return Err(CloudError::TooManyPoints { len: points.len() });
-    }
-    if start >= points.len() {
-        return Err(CloudError::StartOutOfRange {
-            start,
-            len: points.len(),
-        });
-    }
-    if n > points.len() {
-        return Err(CloudError::TooFewPoints {
-            valid: points.len(),
-            needed: n,
-        });
-    }
-    if let Some(index) = points.iter().position(|p| !p.iter().all(|c| c.is_finite())) {
+    check_counts(points.len(), n, start)?;
+    if !all_finite(points.as_flattened())
+        && let Some(index) = points.iter().position(|p| !p.iter().all(|c| c.is_finite()))
+    {
         return Err(CloudError::NonFinitePoint { index });
     }
     Ok(())
+}
+
+/// The counts of [`check_args`]: `n >= 1`, `1 <= len <= u32::MAX`, `start < len`, `n <= len`.
+fn check_counts(len: usize, n: usize, start: usize) -> Result<(), CloudError> {
+    if n == 0 {
+        return Err(CloudError::ZeroSamples);
+    }
+    if len == 0 {
+        return Err(CloudError::EmptyCloud);
+    }
+    if u32::try_from(len).is_err() {
+        return Err(CloudError::TooManyPoints { len });
+    }
+    if start >= len {
+        return Err(CloudError::StartOutOfRange { start, len });
+    }
+    if n > len {
+        return Err(CloudError::TooFewPoints {
+            valid: len,
+            needed: n,
+        });
+    }
+    Ok(())
+}
+
+/// Every value is finite: a branch-free pass that vectorizes (the point is looked for only when
+/// one is not).
+fn all_finite(values: &[f32]) -> bool {
+    values.iter().fold(true, |ok, v| ok & v.is_finite())
 }
 
 /// The textbook O(N n) loop: the definition, kept as the reference for tests and benches.
@@ -114,4 +126,24 @@ pub fn fps_with_stats(
 ) -> Result<(Vec<u32>, FpsStats), CloudError> {
     check_args(points, n, start)?;
     Ok(super::fps_tree::run(points, n, start))
+}
+
+/// [`fps_with_stats`] on points already in the tree's order (`fps_tree::run_ordered`): `start` is
+/// an index of `points.idx`, the picks are positions in `points`. The same checks, with the
+/// index of a non-finite point given as its `idx`.
+pub(crate) fn fps_ordered(
+    points: &SoaPoints,
+    n: usize,
+    start: usize,
+) -> Result<(Vec<u32>, FpsStats), CloudError> {
+    check_counts(points.len(), n, start)?;
+    if !(all_finite(&points.xs) && all_finite(&points.ys) && all_finite(&points.zs))
+        && let Some(k) =
+            (0..points.len()).position(|k| !points.point(k).iter().all(|c| c.is_finite()))
+    {
+        return Err(CloudError::NonFinitePoint {
+            index: points.idx[k] as usize,
+        });
+    }
+    Ok(super::fps_tree::run_ordered(points, n, start))
 }

@@ -14,9 +14,11 @@
 //! and adding non-negative terms in the same order are monotone too.
 //!
 //! Correctness does not depend on how points are grouped (boxes are the points' exact bounds), so
-//! the grouping is chosen for speed: points in Morton order of a coarse grid
-//! ([`crate::geometry::morton::cell_order_soa`], about 4 points a cell), cut into leaves of `LEAF`
-//! consecutive points stored as structure of arrays, and the leaves into groups of `GROUP`. Two
+//! the grouping is chosen for speed: a list of points ([`run`]) is put in Morton order of a coarse
+//! grid ([`crate::geometry::morton::cell_order_soa`], about 4 points a cell); ingest's cloud comes
+//! in pixel tiles ([`run_ordered`], `crop::deproject_and_crop_tiled`), compact enough without a
+//! sort. Either is cut into leaves of `LEAF` consecutive points stored as structure of arrays
+//! ([`SoaPoints`]), and the leaves into groups of `GROUP`. Two
 //! flat levels, not a deep tree: a pick tests every group's box in one pass over a few kB, and
 //! the leaves of the groups it may reach; a binary tree's walk from the root cost more than the
 //! distance updates themselves (issue 13: 75k node visits for 256 of 150k points, ~13 ns each).
@@ -51,17 +53,42 @@ impl Node {
     };
 }
 
+/// Points as structure of arrays, in the order the FPS tree cuts into leaves: `idx[k]` is the
+/// index of point k in the caller's cloud (ties and the start are decided on it), a permutation
+/// of `0..len`.
+#[derive(Debug, Default)]
+pub(crate) struct SoaPoints {
+    pub xs: Vec<f32>,
+    pub ys: Vec<f32>,
+    pub zs: Vec<f32>,
+    pub idx: Vec<u32>,
+}
+
+impl SoaPoints {
+    pub fn len(&self) -> usize {
+        self.idx.len()
+    }
+
+    /// Empties the arrays, keeping their buffers.
+    pub fn clear(&mut self) {
+        for v in [&mut self.xs, &mut self.ys, &mut self.zs] {
+            v.clear();
+        }
+        self.idx.clear();
+    }
+
+    pub fn point(&self, k: usize) -> [f32; 3] {
+        [self.xs[k], self.ys[k], self.zs[k]]
+    }
+}
+
+/// The boxes and min-distances over a [`SoaPoints`]: leaf l holds its points `l * LEAF ..`,
+/// group g the leaves `g * GROUP ..`.
 struct Tree {
-    /// Leaf l holds the points `l * LEAF ..` of the SoA arrays; group g the leaves `g * GROUP ..`.
     leaves: Vec<Node>,
     groups: Vec<Node>,
-    xs: Vec<f32>,
-    ys: Vec<f32>,
-    zs: Vec<f32>,
-    idx: Vec<u32>,
     min_d: Vec<f64>,
     lower: LowerFn,
-    cells: CellScratch,
 }
 
 /// Leaves per group.
@@ -237,28 +264,18 @@ impl Tree {
         Tree {
             leaves: Vec::new(),
             groups: Vec::new(),
-            xs: Vec::new(),
-            ys: Vec::new(),
-            zs: Vec::new(),
-            idx: Vec::new(),
             min_d: Vec::new(),
             lower: lower_generic,
-            cells: CellScratch::default(),
         }
     }
 
-    /// Builds the tree over `points` in this tree's buffers (reused: see [`TREE`]). The caller
-    /// guarantees 1 <= points.len() <= u32::MAX and finite coordinates.
-    fn build(&mut self, points: &[[f32; 3]]) {
-        let n = points.len();
-        cell_order_soa(
-            points,
-            cell_bits(n),
-            &mut self.cells,
-            &mut self.idx,
-            [&mut self.xs, &mut self.ys, &mut self.zs],
-        );
-        let (xs, ys, zs) = (&self.xs, &self.ys, &self.zs);
+    /// Builds the boxes over `pts`, leaves of `LEAF` consecutive points, in this tree's buffers
+    /// (reused: see [`TREE`]). The caller guarantees 1 <= pts.len() <= u32::MAX and finite
+    /// coordinates. (Fused with the first pick, which reaches every point, leaf by leaf while
+    /// its points are in L1, it measured no faster: 4.19 -> 4.15 ms at 150k.)
+    fn build(&mut self, pts: &SoaPoints) {
+        let n = pts.len();
+        let (xs, ys, zs) = (&pts.xs, &pts.ys, &pts.zs);
         self.leaves.clear();
         self.leaves.extend((0..n.div_ceil(LEAF)).map(|leaf| {
             let (s, e) = (leaf * LEAF, ((leaf + 1) * LEAF).min(n));
@@ -321,24 +338,23 @@ fn f32_bounds(v: &[f32]) -> (f32, f32) {
 thread_local! {
     /// The tree of the cloud being sampled, its buffers reused from call to call (issue 13
     /// item 2: ingest samples every frame, and fresh cloud-sized buffers cost page faults).
-    /// Every buffer is rebuilt from the points by `build`, so nothing carries over but capacity:
-    /// about 45 bytes a point of the largest cloud this thread sampled.
+    /// Every buffer is rebuilt by `build`, so nothing carries over but capacity: about 10 bytes
+    /// a point of the largest cloud this thread sampled.
     static TREE: RefCell<Tree> = RefCell::new(Tree::empty());
+    /// [`run`]'s cloud in cell order and the sort's buffers (about 25 bytes a point).
+    static CELL_ORDERED: RefCell<(SoaPoints, CellScratch)> = RefCell::default();
 }
 
 /// Squared distance from p to the box, with the operations of `geometry::dist2` (see module doc).
-/// An empty box (lo = +inf) is infinitely far.
+/// An empty box (lo = +inf, hi = -inf) is infinitely far. Per axis the gap is the larger of
+/// `lo - p` and `p - hi`, or 0 when both are <= 0 (p inside): at most one is positive, so it is
+/// `lo - p` below the box, `p - hi` above it, 0 inside, the values the module doc reasons about;
+/// computed without branches (`if a > b` compiles to `maxsd`: which side of a box a pick falls
+/// is not predictable).
 #[inline]
 fn box_dist(p: [f64; 3], lo: &[f64; 3], hi: &[f64; 3]) -> f64 {
-    let gap = |a: usize| {
-        if p[a] < lo[a] {
-            lo[a] - p[a]
-        } else if p[a] > hi[a] {
-            p[a] - hi[a]
-        } else {
-            0.0
-        }
-    };
+    let max = |a: f64, b: f64| if a > b { a } else { b };
+    let gap = |a: usize| max(max(lo[a] - p[a], p[a] - hi[a]), 0.0);
     let (gx, gy, gz) = (gap(0), gap(1), gap(2));
     gx * gx + gy * gy + gz * gz
 }
@@ -363,15 +379,15 @@ fn best_of(nodes: &[Node]) -> Node {
 
 impl Tree {
     /// Lowers the min-distances of a leaf's points with pick p and refreshes the leaf's arg-max.
-    fn update_leaf(&mut self, leaf: usize, p: [f64; 3]) -> u64 {
-        let n = self.xs.len();
+    fn update_leaf(&mut self, pts: &SoaPoints, leaf: usize, p: [f64; 3]) -> u64 {
+        let n = pts.len();
         let (s, e) = ((leaf * LEAF).min(n), ((leaf + 1) * LEAF).min(n));
         let (best, best_i) = (self.lower)(
             &mut self.min_d[s..e],
-            &self.xs[s..e],
-            &self.ys[s..e],
-            &self.zs[s..e],
-            &self.idx[s..e],
+            &pts.xs[s..e],
+            &pts.ys[s..e],
+            &pts.zs[s..e],
+            &pts.idx[s..e],
             p,
         );
         let node = &mut self.leaves[leaf];
@@ -384,65 +400,86 @@ impl Tree {
     }
 
     /// Applies the pick at leaf-order position `pos` to every leaf and group that can change.
-    fn apply_pick(&mut self, pos: usize, stats: &mut FpsStats) {
+    fn apply_pick(&mut self, pts: &SoaPoints, pos: usize, stats: &mut FpsStats) {
         self.min_d[pos] = -1.0;
-        let p = [self.xs[pos], self.ys[pos], self.zs[pos]].map(f64::from);
+        let p = pts.point(pos).map(f64::from);
         let pick_leaf = pos / LEAF;
         let pick_group = pick_leaf / GROUP;
+        // Counted in locals: through `stats` every count was a store to memory.
+        let (mut visited, mut skipped, mut updates) = (0u64, 0u64, 0u64);
         for g in 0..self.groups.len() {
             let group = self.groups[g];
-            stats.nodes_visited += 1;
+            visited += 1;
             // The pick's own leaf and group must be refreshed (its mark changed); elsewhere the
             // exact bound.
             if g != pick_group && box_dist(p, &group.lo, &group.hi) >= group.max {
-                stats.nodes_skipped += 1;
+                skipped += 1;
                 continue;
             }
             let leaves = g * GROUP..((g + 1) * GROUP).min(self.leaves.len());
             for l in leaves.clone() {
                 let leaf = self.leaves[l];
-                stats.nodes_visited += 1;
+                visited += 1;
                 if l != pick_leaf && box_dist(p, &leaf.lo, &leaf.hi) >= leaf.max {
-                    stats.nodes_skipped += 1;
+                    skipped += 1;
                     continue;
                 }
-                stats.point_updates += self.update_leaf(l, p);
+                updates += self.update_leaf(pts, l, p);
             }
             let best = best_of(&self.leaves[leaves]);
             let group = &mut self.groups[g];
             (group.max, group.arg, group.arg_leaf) = (best.max, best.arg, best.arg_leaf);
         }
+        stats.nodes_visited += visited;
+        stats.nodes_skipped += skipped;
+        stats.point_updates += updates;
     }
 }
 
-/// Runs the fast FPS; arguments were checked by `fps::check_args`.
+/// Runs the fast FPS on a list of points (their indices are the picks); arguments were checked
+/// by `fps::check_args`. The tree's order: Morton order of a coarse grid.
 pub(crate) fn run(points: &[[f32; 3]], n: usize, start: usize) -> (Vec<u32>, FpsStats) {
-    TREE.with_borrow_mut(|tree| {
-        tree.build(points);
-        run_on(tree, n, start)
+    CELL_ORDERED.with_borrow_mut(|(pts, cells)| {
+        let SoaPoints { xs, ys, zs, idx } = pts;
+        cell_order_soa(points, cell_bits(points.len()), cells, idx, [xs, ys, zs]);
+        let (positions, stats) = run_ordered(pts, n, start);
+        (
+            positions.iter().map(|&k| pts.idx[k as usize]).collect(),
+            stats,
+        )
     })
 }
 
-fn run_on(tree: &mut Tree, n: usize, start: usize) -> (Vec<u32>, FpsStats) {
+/// Runs the fast FPS on points already in an order whose runs of [`LEAF`] make compact boxes
+/// (ingest's pixel tiles); `start` is an index of `pts.idx`, and the picks are positions in
+/// `pts`. Arguments were checked as `fps::check_args` does.
+pub(crate) fn run_ordered(pts: &SoaPoints, n: usize, start: usize) -> (Vec<u32>, FpsStats) {
+    TREE.with_borrow_mut(|tree| {
+        tree.build(pts);
+        run_on(tree, pts, n, start)
+    })
+}
+
+fn run_on(tree: &mut Tree, pts: &SoaPoints, n: usize, start: usize) -> (Vec<u32>, FpsStats) {
     let mut stats = FpsStats::default();
     let mut picks = Vec::with_capacity(n);
-    let Some(mut pos) = tree.idx.iter().position(|&i| i as usize == start) else {
+    let Some(mut pos) = pts.idx.iter().position(|&i| i as usize == start) else {
         return (picks, stats); // unreachable: start < points.len() is checked
     };
     loop {
-        picks.push(tree.idx[pos]);
+        picks.push(pos as u32);
         if picks.len() == n {
             break;
         }
-        tree.apply_pick(pos, &mut stats);
+        tree.apply_pick(pts, pos, &mut stats);
         let best = best_of(&tree.groups);
         if best.arg == NONE {
             break; // unreachable while n <= points.len()
         }
         // The pick's position: where its leaf holds its index.
         let s = best.arg_leaf as usize * LEAF;
-        let e = (s + LEAF).min(tree.idx.len());
-        let Some(k) = tree.idx[s..e].iter().position(|&i| i == best.arg) else {
+        let e = (s + LEAF).min(pts.len());
+        let Some(k) = pts.idx[s..e].iter().position(|&i| i == best.arg) else {
             break; // unreachable: a leaf's arg is one of its points
         };
         pos = s + k;

@@ -45,7 +45,16 @@ pub fn sample_indices(
     start: usize,
     policy: PadPolicy,
 ) -> Result<Sample, CloudError> {
-    let valid = points.len();
+    apply_policy(points.len(), n, policy, |k| fps(points, k, start))
+}
+
+/// `policy` around an FPS of a cloud of `valid` points: `fps(k)` returns its first k picks.
+pub(crate) fn apply_policy(
+    valid: usize,
+    n: usize,
+    policy: PadPolicy,
+    fps: impl FnOnce(usize) -> Result<Vec<u32>, CloudError>,
+) -> Result<Sample, CloudError> {
     // Under `drop`, a frame with no valid point at all (NaN, inf or zero depth everywhere, or
     // a crop box that keeps nothing) is one more frame with too few points: dropped and
     // counted, not an error that fails the bag (issue 12 item 1).
@@ -53,16 +62,15 @@ pub fn sample_indices(
         return Err(CloudError::TooFewPoints { valid, needed: n });
     }
     if n > valid && policy == PadPolicy::Pad && n > 0 && valid > 0 {
-        let all = fps(points, valid, start)?;
+        let all = fps(valid)?;
         return Ok(Sample {
             indices: pad_cyclic(&all, n),
             valid,
             padded: n - valid,
         });
     }
-    let indices = fps(points, n, start)?;
     Ok(Sample {
-        indices,
+        indices: fps(n)?,
         valid,
         padded: 0,
     })

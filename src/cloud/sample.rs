@@ -3,11 +3,14 @@
 
 use std::cell::RefCell;
 
-use super::crop::{CropBox, CroppedCloud, Extrinsic, deproject_and_crop_into, transform_and_crop};
+use super::crop::{
+    CropBox, CroppedCloud, Extrinsic, TiledCloud, deproject_and_crop_tiled, transform_and_crop,
+};
 use super::deproject::{CameraPoints, Deprojector, Depth, DepthRange};
 use super::error::CloudError;
+use super::fps::fps_ordered;
 use super::intrinsics::Intrinsics;
-use super::pad::{PadPolicy, sample_indices};
+use super::pad::{PadPolicy, apply_policy, sample_indices};
 
 /// The sampled points of one frame, in selection order.
 #[derive(Debug, Clone, Default, PartialEq)]
@@ -70,8 +73,37 @@ thread_local! {
     /// The cropped cloud of the frame being sampled, reused from frame to frame (issue 13 item 2:
     /// no image-sized allocation per frame). Per thread rather than in [`FrameSampler`], so that
     /// one sampler stays shareable (`Sync`) between threads that sample frames of one bag; it
-    /// holds up to `width * height` points (28 bytes each) for the thread's lifetime.
-    static CROPPED: RefCell<CroppedCloud> = RefCell::new(CroppedCloud::default());
+    /// holds up to `width * height` points (20 bytes each) for the thread's lifetime.
+    static CROPPED: RefCell<TiledCloud> = RefCell::default();
+}
+
+/// Samples a cloud of [`deproject_and_crop_tiled`] as [`sample_cropped`] samples the row-major
+/// one (the same picks: `cfg.start` and ties are row-major positions, `points.idx`), with the
+/// base-frame points of the picks computed by `extrinsic`, as the crop computed them.
+fn sample_tiled(
+    cloud: &TiledCloud,
+    extrinsic: &Extrinsic,
+    cfg: &FpsConfig,
+) -> Result<SampledCloud, CloudError> {
+    let s = apply_policy(cloud.len(), cfg.n_points, cfg.pad, |k| {
+        fps_ordered(&cloud.points, k, cfg.start).map(|(picks, _)| picks)
+    })?;
+    let mut out = SampledCloud {
+        valid: s.valid,
+        padded: s.padded,
+        ..SampledCloud::default()
+    };
+    for &k in &s.indices {
+        let k = k as usize;
+        // Every position comes from FPS over `cloud.points`, whose arrays have one length.
+        if let Some(&px) = cloud.pixel.get(k) {
+            let cam = cloud.points.point(k);
+            out.base.push(extrinsic.apply(cam));
+            out.cam.push(cam);
+            out.pixel.push(px);
+        }
+    }
+    Ok(out)
 }
 
 /// One camera's whole chain, set up once per bag and applied to every depth frame.
@@ -115,8 +147,8 @@ impl FrameSampler {
         extrinsic: &Extrinsic,
     ) -> Result<SampledCloud, CloudError> {
         CROPPED.with_borrow_mut(|cropped| {
-            deproject_and_crop_into(&self.deprojector, depth, extrinsic, &self.bbox, cropped)?;
-            sample_cropped(cropped, &self.fps)
+            deproject_and_crop_tiled(&self.deprojector, depth, extrinsic, &self.bbox, cropped)?;
+            sample_tiled(cropped, extrinsic, &self.fps)
         })
     }
 

@@ -706,7 +706,7 @@ fn real_frames_match_open3d_farthest_point_down_sample() {
     assert_eq!(refs.len(), 8, "reference files in tests/data/fps_reference");
     for r in &refs {
         let j = &r.json;
-        let (_, _, cloud, _, _) = canopy_cloud(r);
+        let (k, depth, cloud, range, bbox) = canopy_cloud(r);
         assert_eq!(
             cloud.len() as u64,
             j["valid_count"].as_u64().unwrap(),
@@ -742,6 +742,26 @@ fn real_frames_match_open3d_farthest_point_down_sample() {
                 r.name
             );
         }
+        // Ingest's sampler (its crop in pixel tiles, FPS on them) makes Open3D's picks too.
+        let cfg = FpsConfig {
+            n_points: n,
+            start,
+            pad: PadPolicy::Drop,
+        };
+        let sampler = FrameSampler::new(k, range, extrinsic(j), bbox, cfg).unwrap();
+        let s = sampler
+            .sample(Depth::U16 {
+                data: &depth,
+                depth_scale: f(j, "depth_scale"),
+            })
+            .unwrap();
+        let want_pixels: Vec<u32> = want_order
+            .iter()
+            .map(|&i| cloud.pixel[i as usize])
+            .collect();
+        assert_eq!(s.pixel, want_pixels, "{}: sampler picks", r.name);
+        let base: Vec<[f32; 3]> = want_order.iter().map(|&i| cloud.base[i as usize]).collect();
+        assert_eq!((s.base, s.valid), (base, cloud.len()), "{}", r.name);
         // The pruning skips most point updates on real frames (a count, not a timing).
         assert!(
             fast_stats.point_updates * 4 < slow_stats.point_updates,
@@ -899,6 +919,37 @@ fn depth_rows_and_the_one_pass_crop_equal_the_two_step_chain() {
         let two = transform_and_crop(packed, &ext, &bbox).unwrap();
         assert!(!two.is_empty() && two.len() < packed.len(), "{}", two.len());
         assert_eq!(one, two);
+        // The sampler crops in pixel tiles (a partial band and tile here: 23 rows, 37 columns)
+        // and samples them: the very picks of the two-step chain, from any start, padded too.
+        let valid = two.len();
+        for (n_points, start, pad) in [
+            (1, 0, PadPolicy::Drop),
+            (valid / 3, valid / 2, PadPolicy::Drop),
+            (valid, valid - 1, PadPolicy::Drop),
+            (valid + 5, 7, PadPolicy::Pad),
+        ] {
+            let cfg = FpsConfig {
+                n_points,
+                start,
+                pad,
+            };
+            let sampler = FrameSampler::new(k, d.range(), ext, bbox, cfg).unwrap();
+            let want = crop_and_sample(packed, &ext, &bbox, &cfg).unwrap();
+            assert_eq!(sampler.sample(rows).unwrap(), want, "{cfg:?}");
+        }
+        let too_many = FpsConfig {
+            n_points: valid + 1,
+            start: 0,
+            pad: PadPolicy::Drop,
+        };
+        let sampler = FrameSampler::new(k, d.range(), ext, bbox, too_many).unwrap();
+        assert_eq!(
+            sampler.sample(rows),
+            Err(CloudError::TooFewPoints {
+                valid,
+                needed: valid + 1
+            })
+        );
     };
     let packed_u16 = d
         .deproject(Depth::U16 {
