@@ -5,7 +5,7 @@
 
 use super::deproject::{CameraPoints, Deprojector, Depth, DepthRange};
 use super::error::CloudError;
-use super::fps_tree::SoaPoints;
+use super::fps_tree::{SoaPoints, TILE};
 
 /// Largest deviation of `R R^T` from the identity (and of det R from 1) accepted as a rotation:
 /// loose enough for hand-written 4-decimal matrices, tight enough to catch a wrong matrix.
@@ -211,12 +211,6 @@ pub fn deproject_and_crop_into(
     })
 }
 
-/// Side in pixels of the square tiles of [`deproject_and_crop_tiled`]'s order. Measured on five
-/// Redwood frames (~186k cropped points; same picks in every order): the FPS of 256 took
-/// 3.3–3.6 ms of distance updates in 16×16 tiles, 3.5–3.8 in 8×8, 4.3–4.6 in 4×4 and 7.3–7.6 in
-/// row-major order, against 3.0 in the grid-cell order that costs ~2.7 ms to sort.
-pub(crate) const TILE: usize = 16;
-
 /// The cropped cloud of [`deproject_and_crop_tiled`]: camera coordinates in pixel-tile order
 /// with each point's position in the row-major cropped list (`points.idx`, what FPS breaks ties
 /// and starts on), and each point's pixel index. Base-frame coordinates are not kept: the
@@ -269,18 +263,46 @@ impl TiledCloud {
                 // (v0 + r) * width + u < width * height <= u32::MAX (checked by pixel_count).
                 let row_first = ((v0 + r) * width) as u32;
                 let [cx, cy] = &row.cam;
-                for u in u0..u1 {
-                    let keep = row.keep[u];
+                let (keep, cx, cy, cz) =
+                    (&row.keep[u0..u1], &cx[u0..u1], &cy[u0..u1], &row.z[u0..u1]);
+                let kept = keep.iter().map(|&k| usize::from(k)).sum::<usize>();
+                if kept == 0 {
+                    continue;
+                }
+                let first_pixel = row_first + u0 as u32;
+                if kept == keep.len() && k + kept <= added {
+                    // A whole tile row kept (most of them, inside the box): plain copies.
+                    let end = k + kept;
+                    for (d, &v) in sx[k..end].iter_mut().zip(cx) {
+                        d.write(v);
+                    }
+                    for (d, &v) in sy[k..end].iter_mut().zip(cy) {
+                        d.write(v);
+                    }
+                    for (d, &v) in sz[k..end].iter_mut().zip(cz) {
+                        d.write(v);
+                    }
+                    for (j, (di, dp)) in si[k..end].iter_mut().zip(&mut sp[k..end]).enumerate() {
+                        di.write(next[r] + j as u32);
+                        dp.write(first_pixel + j as u32);
+                    }
+                    next[r] += kept as u32;
+                    k = end;
+                    continue;
+                }
+                let mut rank = next[r];
+                for j in 0..keep.len() {
                     // k <= added: it counts the kept pixels before this one.
                     let k1 = k.min(added);
-                    sx[k1].write(cx[u]);
-                    sy[k1].write(cy[u]);
-                    sz[k1].write(row.z[u]);
-                    si[k1].write(next[r]);
-                    sp[k1].write(row_first + u as u32);
-                    next[r] += u32::from(keep);
-                    k += usize::from(keep);
+                    sx[k1].write(cx[j]);
+                    sy[k1].write(cy[j]);
+                    sz[k1].write(cz[j]);
+                    si[k1].write(rank);
+                    sp[k1].write(first_pixel + j as u32);
+                    rank += u32::from(keep[j]);
+                    k += usize::from(keep[j]);
                 }
+                next[r] = rank;
             }
         }
         let k = k.min(added);

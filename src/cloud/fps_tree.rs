@@ -30,6 +30,12 @@ use crate::geometry::morton::{CellScratch, cell_order_soa};
 
 /// Leaf size: small enough to prune finely, large enough that box tests stay cheap.
 const LEAF: usize = 64;
+/// Side in pixels of the square image tiles whose points make runs of leaves for ingest's cloud
+/// (`crop::deproject_and_crop_tiled`). Measured on five Redwood frames (~186k cropped points;
+/// same picks in every order): the FPS of 256 took 3.3–3.6 ms of picks in 16×16 tiles, 3.5–3.8
+/// in 8×8, 4.3–4.6 in 4×4 and 7.3–7.6 in row-major order, against 3.0 in the grid-cell order
+/// that costs ~2.7 ms to sort.
+pub(crate) const TILE: usize = 16;
 /// Marks "no point" in a node's arg (every point of the node is selected, or none exists).
 const NONE: u32 = u32::MAX;
 #[derive(Clone, Copy)]
@@ -314,25 +320,39 @@ fn cell_bits(n: usize) -> u32 {
     (cells.log2() / 3.0).round().clamp(1.0, 8.0) as u32
 }
 
-/// Min and max of a non-empty slice, in 8 lanes so that it vectorizes.
+/// Min and max of a non-empty slice of finite values. On x86_64 in SSE (every x86_64 CPU has
+/// it): LLVM compiled the plain lane loop into compares, blends and lane reversals, 7% of an
+/// ingest run (issue 13); `minps` / `maxps` are exact like any min and max.
 fn f32_bounds(v: &[f32]) -> (f32, f32) {
-    let (mut lo, mut hi) = ([f32::INFINITY; 8], [f32::NEG_INFINITY; 8]);
-    let chunks = v.chunks_exact(8);
-    let rest = chunks.remainder();
-    for c in chunks {
-        for l in 0..8 {
-            lo[l] = if c[l] < lo[l] { c[l] } else { lo[l] };
-            hi[l] = if c[l] > hi[l] { c[l] } else { hi[l] };
+    let (mut lo, mut hi) = (f32::INFINITY, f32::NEG_INFINITY);
+    #[cfg(target_arch = "x86_64")]
+    let v = {
+        use std::arch::x86_64::*;
+        let chunks = v.chunks_exact(4);
+        let rest = chunks.remainder();
+        let (mut l, mut h) = ([0.0f32; 4], [0.0f32; 4]);
+        // SAFETY: SSE is part of x86_64's baseline; each `c` holds 4 f32 (unaligned loads), and
+        // the stores go to local 4-f32 arrays.
+        unsafe {
+            let (mut lo4, mut hi4) = (_mm_set1_ps(lo), _mm_set1_ps(hi));
+            for c in chunks {
+                let x = _mm_loadu_ps(c.as_ptr());
+                (lo4, hi4) = (_mm_min_ps(lo4, x), _mm_max_ps(hi4, x));
+            }
+            _mm_storeu_ps(l.as_mut_ptr(), lo4);
+            _mm_storeu_ps(h.as_mut_ptr(), hi4);
         }
+        for k in 0..4 {
+            lo = lo.min(l[k]);
+            hi = hi.max(h[k]);
+        }
+        rest
+    };
+    for &x in v {
+        lo = lo.min(x);
+        hi = hi.max(x);
     }
-    for (l, &x) in rest.iter().enumerate() {
-        lo[l] = lo[l].min(x);
-        hi[l] = hi[l].max(x);
-    }
-    (
-        lo.iter().fold(f32::INFINITY, |a, &b| a.min(b)),
-        hi.iter().fold(f32::NEG_INFINITY, |a, &b| a.max(b)),
-    )
+    (lo, hi)
 }
 
 thread_local! {
