@@ -230,9 +230,10 @@ impl TiledCloud {
 
     /// Appends the kept pixels of `rows` (image rows `v0 ..`, the first kept one at row-major
     /// position `first`) tile by tile, each tile's rows top to bottom; returns the position
-    /// after the band's last kept pixel. Branch-free: every pixel is written to the next free
-    /// slot and only a kept one advances it (whether a pixel is kept changes at every depth
-    /// edge, a branch on it was mispredicted: whole runs 1.22 -> 1.15 s, issue 13).
+    /// after the band's last kept pixel. A tile row kept whole is copied; one kept in part is
+    /// appended branch-free: every pixel is written to the next free slot and only a kept one
+    /// advances it (whether a pixel is kept changes at every depth edge, a branch on it was
+    /// mispredicted; issue 13, README "FPS leaves from pixel tiles").
     fn append_band(&mut self, rows: &[RowPoints], v0: usize, width: usize, first: u32) -> u32 {
         let mut next = [0u32; TILE];
         let mut end = first;
@@ -558,11 +559,15 @@ mod tests {
         let bbox = CropBox::new([-0.7, -0.6, 0.3], [0.8, 0.5, 2.4]).unwrap();
         let mut tiled = TiledCloud::default();
         for (w, h) in [(2 * TILE + 5, 2 * TILE + 3), (TILE + 1, 3), (1, 1)] {
-            let k = Intrinsics::new(w as u32, h as u32, 25.0, 26.0, w as f64 / 2.0, 1.5).unwrap();
+            let (cx, cy) = (w as f64 / 2.0, h as f64 / 2.0);
+            let k = Intrinsics::new(w as u32, h as u32, 60.0, 60.0, cx, cy).unwrap();
             let d = Deprojector::new(k, DepthRange::new(0.3, 2.5).unwrap()).unwrap();
+            // Odd rows at 1.2 m, inside the box: tile rows kept whole (copied); even rows
+            // random, holes included: kept in part (appended branch-free).
             let raw: Vec<u16> = (0..w * h)
-                .map(|_| match rng.random_range(0..6) {
-                    0 => 0,
+                .map(|i| match ((i / w) % 2, rng.random_range(0..6)) {
+                    (1, _) => 1200,
+                    (_, 0) => 0,
                     _ => rng.random_range(200..2800),
                 })
                 .collect();
@@ -575,6 +580,12 @@ mod tests {
             deproject_and_crop_tiled(&d, depth, &e, &bbox, &mut tiled).unwrap();
             let pts = &tiled.points;
             assert_eq!((pts.len(), tiled.pixel.len()), (rows.len(), rows.len()));
+            let kept_in_row =
+                |v: usize| rows.pixel.iter().filter(|&&p| p as usize / w == v).count();
+            if h > 1 {
+                assert_eq!(kept_in_row(1), w, "{w}x{h}: row 1 is kept whole");
+                assert!(kept_in_row(0) < w, "{w}x{h}: row 0 is kept in part");
+            }
             let tile_of = |px: u32| {
                 let (v, u) = (px as usize / w, px as usize % w);
                 (v / TILE, u / TILE, v, u)

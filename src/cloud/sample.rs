@@ -10,7 +10,7 @@ use super::deproject::{CameraPoints, Deprojector, Depth, DepthRange};
 use super::error::CloudError;
 use super::fps::fps_ordered;
 use super::intrinsics::Intrinsics;
-use super::pad::{PadPolicy, apply_policy, sample_indices};
+use super::pad::{PadPolicy, Sample, apply_policy, sample_indices};
 
 /// The sampled points of one frame, in selection order.
 #[derive(Debug, Clone, Default, PartialEq)]
@@ -50,23 +50,32 @@ pub fn crop_and_sample(
 /// Samples an already cropped cloud.
 pub fn sample_cropped(cloud: &CroppedCloud, cfg: &FpsConfig) -> Result<SampledCloud, CloudError> {
     let s = sample_indices(&cloud.cam, cfg.n_points, cfg.start, cfg.pad)?;
+    // Every index comes from FPS over `cloud.cam`, whose three vectors have one length.
+    Ok(collect_picks(&s, |i| {
+        Some((
+            *cloud.base.get(i)?,
+            *cloud.cam.get(i)?,
+            *cloud.pixel.get(i)?,
+        ))
+    }))
+}
+
+/// The sampled cloud of `s`: `pick(i)` gives the base point, camera point and pixel of index i.
+fn collect_picks(
+    s: &Sample,
+    pick: impl Fn(usize) -> Option<([f32; 3], [f32; 3], u32)>,
+) -> SampledCloud {
     let mut out = SampledCloud {
         valid: s.valid,
         padded: s.padded,
         ..SampledCloud::default()
     };
-    for &i in &s.indices {
-        let i = i as usize;
-        // Every index comes from FPS over `cloud.cam`, whose three vectors have one length.
-        if let (Some(&b), Some(&c), Some(&px)) =
-            (cloud.base.get(i), cloud.cam.get(i), cloud.pixel.get(i))
-        {
-            out.base.push(b);
-            out.cam.push(c);
-            out.pixel.push(px);
-        }
+    for (base, cam, pixel) in s.indices.iter().filter_map(|&i| pick(i as usize)) {
+        out.base.push(base);
+        out.cam.push(cam);
+        out.pixel.push(pixel);
     }
-    Ok(out)
+    out
 }
 
 thread_local! {
@@ -88,22 +97,12 @@ fn sample_tiled(
     let s = apply_policy(cloud.len(), cfg.n_points, cfg.pad, |k| {
         fps_ordered(&cloud.points, k, cfg.start).map(|(picks, _)| picks)
     })?;
-    let mut out = SampledCloud {
-        valid: s.valid,
-        padded: s.padded,
-        ..SampledCloud::default()
-    };
-    for &k in &s.indices {
-        let k = k as usize;
-        // Every position comes from FPS over `cloud.points`, whose arrays have one length.
-        if let Some(&px) = cloud.pixel.get(k) {
-            let cam = cloud.points.point(k);
-            out.base.push(extrinsic.apply(cam));
-            out.cam.push(cam);
-            out.pixel.push(px);
-        }
-    }
-    Ok(out)
+    // Every position comes from FPS over `cloud.points`, whose arrays have one length.
+    Ok(collect_picks(&s, |k| {
+        let pixel = *cloud.pixel.get(k)?;
+        let cam = cloud.points.point(k);
+        Some((extrinsic.apply(cam), cam, pixel))
+    }))
 }
 
 /// One camera's whole chain, set up once per bag and applied to every depth frame.
