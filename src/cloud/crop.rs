@@ -333,14 +333,10 @@ pub(crate) fn deproject_and_crop_tiled(
 ) -> Result<(), CloudError> {
     extrinsic.validate()?;
     bbox.validate()?;
-    let pixels = deprojector.intrinsics().pixel_count()?;
+    // No frame-sized reserve: each band reserves what it appends, and the buffers keep their
+    // capacity from frame to frame (the image's size is checked by `for_each_row`).
     out.points.clear();
-    for v in [&mut out.points.xs, &mut out.points.ys, &mut out.points.zs] {
-        v.reserve(pixels);
-    }
-    out.points.idx.reserve(pixels);
     out.pixel.clear();
-    out.pixel.reserve(pixels);
     let frame = FrameCrop {
         xs: &deprojector.tables().xs,
         range: deprojector.range(),

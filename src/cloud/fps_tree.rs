@@ -575,4 +575,28 @@ mod tests {
             }
         }
     }
+
+    /// The SSE bounds equal the plain min and max on every length past two vectors, the extreme
+    /// in any lane or in the scalar tail, signed zeros and infinities included.
+    #[test]
+    fn f32_bounds_equal_the_plain_min_and_max() {
+        let mut rng = ChaCha8Rng::seed_from_u64(9);
+        for len in 1..=11 {
+            for at in 0..len {
+                let mut v: Vec<f32> = (0..len).map(|_| rng.random_range(-1.0f32..1.0)).collect();
+                for (extreme, want_lo) in [(-5.0f32, true), (5.0, false), (f32::INFINITY, false)] {
+                    let keep = v[at];
+                    v[at] = extreme;
+                    let lo = v.iter().fold(f32::INFINITY, |a, &b| a.min(b));
+                    let hi = v.iter().fold(f32::NEG_INFINITY, |a, &b| a.max(b));
+                    assert_eq!(f32_bounds(&v), (lo, hi), "len {len} at {at}");
+                    assert_eq!(if want_lo { lo } else { hi }, extreme);
+                    v[at] = keep;
+                }
+            }
+            let zeros = vec![-0.0f32; len];
+            let (lo, hi) = f32_bounds(&zeros);
+            assert_eq!((lo, hi), (0.0, 0.0), "len {len}");
+        }
+    }
 }
