@@ -7,6 +7,7 @@
 //! reader: memory follows the largest chunk, never the file size (no memory map).
 
 use super::mcap_check::{check_record, check_summary};
+use super::mcap_skim::McapSkim;
 use super::stream::{HEAD_BYTES, Keep};
 use super::{BagError, compression};
 use mcap::records::Record;
@@ -21,7 +22,7 @@ use std::path::{Path, PathBuf};
 /// chunk's claimed record length before it finds the chunk too short, so this is also the memory
 /// a corrupt file can cost: at 1 GiB, a 1.9 KB file took 1 GB (found by tests/it/fuzz.rs). 256 MiB
 /// is still 8x a 4K float depth frame.
-const RECORD_LENGTH_LIMIT: usize = 256 << 20;
+pub(super) const RECORD_LENGTH_LIMIT: usize = 256 << 20;
 
 /// Bytes handed to a reader per read request, at most. The readers ask for a whole record at
 /// once and the buffer is allocated before the read, so a corrupt length (anything below
@@ -72,6 +73,9 @@ pub struct McapFile {
     pub summary_error: Option<String>,
     pub profile: Option<String>,
     pub library: Option<String>,
+    /// The summary counts the file's chunks and indexes every one as uncompressed (or the file
+    /// has none): [`McapFile::skim`] can pass over what it does not keep.
+    pub skimmable: bool,
 }
 
 /// Every CRC the file has is checked: chunks', and the data and summary sections' (a flipped
@@ -147,6 +151,7 @@ impl McapFile {
             summary_error: None,
             profile: None,
             library: None,
+            skimmable: false,
         };
         check_magic(read_path, label)?;
         // A truncated or damaged end is no reason to give up: the scan below reads what is there
@@ -172,6 +177,11 @@ impl McapFile {
                     file.channels.insert(ch.id, channel_from(ch));
                 }
                 if let Some(stats) = &summary.stats {
+                    file.skimmable = summary.chunk_indexes.len() == stats.chunk_count as usize
+                        && summary
+                            .chunk_indexes
+                            .iter()
+                            .all(|c| c.compression.is_empty());
                     file.counts = stats.channel_message_counts.clone();
                     if stats.message_count > 0 {
                         file.time_range = Some((stats.message_start_time, stats.message_end_time));
@@ -282,6 +292,18 @@ impl McapFile {
         self.counts.values().fold(0u64, |a, &c| a.saturating_add(c))
     }
 
+    /// The file's messages in file order, read only as far as each is kept and with no CRC
+    /// checked ([`super::mcap_skim`]); `None` when the file is not [`McapFile::skimmable`].
+    pub fn skim(&self) -> Result<Option<McapSkim>, BagError> {
+        if !self.skimmable {
+            return Ok(None);
+        }
+        let f = std::fs::File::open(&self.read_path).map_err(|e| BagError::io(&self.path, e))?;
+        McapSkim::new(f)
+            .map(Some)
+            .map_err(|e| BagError::io(&self.path, e))
+    }
+
     /// Streams the file's messages in file order.
     pub fn stream(&self) -> Result<McapStream, BagError> {
         let f = std::fs::File::open(&self.read_path).map_err(|e| BagError::io(&self.path, e))?;
@@ -329,6 +351,16 @@ pub struct McapItem {
     pub kept: Keep,
 }
 
+/// A file's messages one at a time: [`McapStream`] reads every byte, [`McapSkim`] what it keeps.
+pub trait McapItems {
+    /// The next message, an error (after which the file yields nothing more), or the end.
+    /// `keep` says, from a message's channel id, how much of its data to copy out.
+    fn next_item(
+        &mut self,
+        keep: &mut dyn FnMut(u16) -> Keep,
+    ) -> Option<Result<McapItem, McapStreamError>>;
+}
+
 /// Why the stream of a file ended early.
 #[derive(Debug)]
 pub enum McapStreamError {
@@ -347,10 +379,8 @@ pub struct McapStream {
     done: bool,
 }
 
-impl McapStream {
-    /// The next message, an error (after which the file yields nothing more), or the end.
-    /// `keep` says, from a message's channel id, how much of its data to copy out.
-    pub fn next_item(
+impl McapItems for McapStream {
+    fn next_item(
         &mut self,
         keep: &mut dyn FnMut(u16) -> Keep,
     ) -> Option<Result<McapItem, McapStreamError>> {
@@ -363,7 +393,9 @@ impl McapStream {
         }
         item
     }
+}
 
+impl McapStream {
     fn next_inner(
         &mut self,
         keep: &mut dyn FnMut(u16) -> Keep,

@@ -17,6 +17,7 @@ mod compression;
 mod error;
 pub mod info;
 mod mcap_check;
+mod mcap_skim;
 mod mcap_storage;
 pub mod metadata;
 mod open;
@@ -225,13 +226,13 @@ impl Bag {
 
     /// Every message, streaming (see the module docs for the order).
     pub fn messages(&self) -> Messages<'_> {
-        Messages::new(self, None, None)
+        Messages::new(self, None, None, false)
     }
 
     /// The messages of the given topics only (indices into [`Bag::topics`]); sqlite3 storage
     /// does not even read the other rows.
     pub fn messages_of(&self, topics: &[usize]) -> Messages<'_> {
-        Messages::new(self, Some(topics.iter().copied().collect()), None)
+        Messages::new(self, Some(topics.iter().copied().collect()), None, false)
     }
 
     /// The messages of `topics`, each read as far as `select` says (see [`Keep`]): ingest's
@@ -239,7 +240,25 @@ impl Bag {
     /// Messages kept as [`Keep::Nothing`] are not yielded but keep their place: the other
     /// messages' indices are those of [`Bag::messages_of`].
     pub fn messages_selected(&self, topics: &[usize], select: Selector) -> Messages<'_> {
-        Messages::new(self, Some(topics.iter().copied().collect()), Some(select))
+        Messages::new(
+            self,
+            Some(topics.iter().copied().collect()),
+            Some(select),
+            false,
+        )
+    }
+
+    /// [`Bag::messages_selected`], where an MCAP file's chunks are uncompressed reading only
+    /// what `select` keeps and checking no CRC (the skipped bytes are not read): ingest's pass
+    /// 1, which pass 2 follows with a whole read of every file, CRCs checked. Same messages,
+    /// same indices; a file the skim cannot read (compressed chunks, no summary) is read whole.
+    pub fn messages_skimmed(&self, topics: &[usize], select: Selector) -> Messages<'_> {
+        Messages::new(
+            self,
+            Some(topics.iter().copied().collect()),
+            Some(select),
+            true,
+        )
     }
 }
 

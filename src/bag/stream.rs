@@ -8,7 +8,7 @@
 //! the "message K of topic T" of every error text (see [`super::MessageAt`]). Filtering does not
 //! change it, since a topic is either read whole or not at all.
 
-use super::mcap_storage::{McapItem, McapStream, McapStreamError};
+use super::mcap_storage::{McapItem, McapItems, McapStreamError};
 use super::sqlite::{SqliteItem, SqliteStream, StreamItem, ZstdMode};
 use super::{Bag, BagError, MessageAt, OpenedFile, RawMessage, Storage, compression};
 use std::collections::{BTreeMap, BTreeSet};
@@ -47,7 +47,7 @@ pub type Selector = Arc<dyn Fn(usize, u64) -> Keep + Send + Sync>;
 
 enum Current {
     Sqlite(SqliteStream),
-    Mcap(Box<McapStream>),
+    Mcap(Box<dyn McapItems + Send>),
 }
 
 /// Iterator over a bag's messages; see [`Bag::messages`].
@@ -55,6 +55,8 @@ pub struct Messages<'a> {
     bag: &'a Bag,
     filter: Option<BTreeSet<usize>>,
     select: Option<Selector>,
+    /// Pass over what `select` does not keep, CRCs unchecked, where the storage can.
+    skim: bool,
     next_file: usize,
     current: Option<(usize, Current)>,
     /// Messages delivered (or failed) so far: the next one's stream position.
@@ -79,11 +81,13 @@ impl<'a> Messages<'a> {
         bag: &'a Bag,
         filter: Option<BTreeSet<usize>>,
         select: Option<Selector>,
+        skim: bool,
     ) -> Self {
         Messages {
             bag,
             filter,
             select,
+            skim,
             next_file: 0,
             current: None,
             index: 0,
@@ -115,7 +119,13 @@ impl<'a> Messages<'a> {
                 });
                 Ok(Current::Sqlite(db.stream(file.zstd, ids, plan)))
             }
-            Storage::Mcap(m) => Ok(Current::Mcap(Box::new(m.stream()?))),
+            Storage::Mcap(m) => {
+                let skim = if self.skim { m.skim()? } else { None };
+                Ok(Current::Mcap(match skim {
+                    Some(skim) => Box::new(skim),
+                    None => Box::new(m.stream()?),
+                }))
+            }
         }
     }
 

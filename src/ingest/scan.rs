@@ -152,7 +152,7 @@ pub fn scan(
             Keep::Whole
         }
     });
-    for m in bag.messages_selected(&topics, select) {
+    for m in bag.messages_skimmed(&topics, select) {
         let m = m?;
         let Some(role) = all.iter().copied().find(|r| r.topic == m.topic) else {
             continue;

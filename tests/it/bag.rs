@@ -876,6 +876,12 @@ fn check_selected(bag: &Bag, heads_are_whole: bool, what: &str) {
         .messages_selected(&topics, Arc::new(keep))
         .map(|m| m.unwrap())
         .collect();
+    // Ingest's pass 1 skims (MCAP files of uncompressed chunks): the same messages.
+    let skimmed: Vec<RawMessage> = bag
+        .messages_skimmed(&topics, Arc::new(keep))
+        .map(|m| m.unwrap())
+        .collect();
+    assert_eq!(skimmed, picked, "{what}: skimmed");
     let expected: Vec<&RawMessage> = all
         .iter()
         .filter(|m| keep(m.topic, m.topic_index) != Keep::Nothing)

@@ -6,7 +6,7 @@ use crate::support::{copy_dir, repo, temp_dir};
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
-use canopy::bag::{self, McapWriter, McapWriterOptions};
+use canopy::bag::{self, McapCompression, McapWriter, McapWriterOptions};
 use canopy::config::Pipeline;
 use canopy::ingest::{
     BagOutcome, BagStatus, IngestOptions, IngestPlan, IngestProgress, IngestSummary, NoProgress,
@@ -429,6 +429,9 @@ fn feature_names_that_are_not_a_flat_list_are_an_error() {
 // | mcap_flip_chunk_data         | one byte flipped in a chunk's compressed records      | error     |
 // | mcap_flip_chunk_crc          | one byte flipped in a chunk's CRC                     | error     |
 // | mcap_flip_summary            | one byte flipped in the summary (CRC'd by the footer) | error     |
+// | mcap_raw_flip_chunk_crc      | uncompressed chunks (skimmed): a chunk's CRC flipped  | error     |
+// | mcap_raw_flip_image_data     | uncompressed chunks: a byte of image data flipped     | error     |
+// | mcap_raw_long_record         | uncompressed chunks: a record claims its whole chunk  | error     |
 // | db3_cut                      | the .db3 cut at 60 %                                  | error     |
 // | db3_bad_page                 | one page of the .db3 overwritten with garbage         | error     |
 // | yaml_missing                 | metadata.yaml removed                                 | warning   |
@@ -495,6 +498,33 @@ const MCAP_FOOTER: u8 = 0x02;
 fn write_bytes(dst: &Path, bytes: &[u8]) -> PathBuf {
     std::fs::write(dst, bytes).unwrap();
     dst.to_path_buf()
+}
+
+/// `src` rewritten by canopy's writer with uncompressed chunks of 1 MiB; returns its bytes.
+fn uncompressed_copy(src: &Path, dst: &Path) -> Vec<u8> {
+    let b = bag::open(src).unwrap();
+    let options = McapWriterOptions {
+        compression: McapCompression::None,
+        chunk_size: 1 << 20,
+        overwrite: true,
+    };
+    let mut w = McapWriter::create(dst, options).unwrap();
+    let ids: Vec<usize> = b
+        .topics()
+        .iter()
+        .map(|t| {
+            let def = t.definition.as_deref().unwrap_or("");
+            w.add_topic(&t.name, &t.type_name, def).unwrap()
+        })
+        .collect();
+    for m in b.messages() {
+        let m = m.unwrap();
+        let publish = m.publish_time_ns.unwrap_or(m.log_time_ns);
+        w.write_with_publish_time(ids[m.topic], m.log_time_ns, publish, &m.data)
+            .unwrap();
+    }
+    w.finish().unwrap();
+    std::fs::read(dst).unwrap()
 }
 
 /// Copies a rosbag2 folder of the samples.
@@ -616,7 +646,7 @@ fn fault_cases(dir: &Path) -> Vec<Case> {
         Case {
             name: "mcap_flip_chunk_crc",
             input: write_bytes(&dir.join("mcap_flip_chunk_crc.mcap"), &flip(crc_at)),
-            expect: Expect::Error(&["crc"]),
+            expect: Expect::Error(&["Chunk CRC failed"]),
         },
         Case {
             name: "mcap_flip_summary",
@@ -627,6 +657,54 @@ fn fault_cases(dir: &Path) -> Vec<Case> {
             expect: Expect::Error(&["Summary section CRC failed"]),
         },
     ];
+    // The same bag with uncompressed chunks (as rosbags and the ROS 2 recorder write by
+    // default): ingest's pass 1 skims it, passing over the image data unread, so a damaged
+    // chunk is found by pass 2's CRC check, and a record claiming more than its chunk by pass 1.
+    let raw = uncompressed_copy(
+        &repo("data_samples/bags/episode_001.mcap"),
+        &dir.join("mcap_raw.mcap"),
+    );
+    std::fs::remove_file(dir.join("mcap_raw.mcap")).unwrap();
+    let raw_recs = mcap_records(&raw);
+    let raw_chunks: Vec<&(usize, u8, usize)> =
+        raw_recs.iter().filter(|r| r.1 == MCAP_CHUNK).collect();
+    assert!(raw_chunks.len() >= 3, "chunked: {raw_recs:?}");
+    let raw_second = raw_chunks[1];
+    let raw_edit = |f: &dyn Fn(&mut Vec<u8>)| {
+        let mut b = raw.clone();
+        f(&mut b);
+        b
+    };
+    // The records of an uncompressed chunk start after its 32 fixed bytes, an empty
+    // compression name (its u32 length is in them) and the u64 records size.
+    let first_inner = raw_second.0 + 9 + 32 + 8;
+    cases.push(Case {
+        name: "mcap_raw_flip_chunk_crc",
+        input: write_bytes(
+            &dir.join("mcap_raw_flip_chunk_crc.mcap"),
+            &raw_edit(&|b| b[raw_second.0 + 9 + 24] ^= 0x5a),
+        ),
+        expect: Expect::Error(&["Chunk CRC failed"]),
+    });
+    cases.push(Case {
+        name: "mcap_raw_flip_image_data",
+        input: write_bytes(
+            &dir.join("mcap_raw_flip_image_data.mcap"),
+            &raw_edit(&|b| b[raw_second.0 + raw_second.2 / 2] ^= 0x5a),
+        ),
+        expect: Expect::Error(&["Chunk CRC failed"]),
+    });
+    cases.push(Case {
+        name: "mcap_raw_long_record",
+        input: write_bytes(
+            &dir.join("mcap_raw_long_record.mcap"),
+            &raw_edit(&|b| {
+                let claim = (raw_second.2 as u64).to_le_bytes();
+                b[first_inner + 1..first_inner + 9].copy_from_slice(&claim);
+            }),
+        ),
+        expect: Expect::Error(&["claims"]),
+    });
     for name in [
         "mcap_cut_random_0",
         "mcap_cut_random_1",

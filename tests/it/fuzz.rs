@@ -717,6 +717,30 @@ fn open_and_read(path: &Path, names: &Path, limit: usize) -> Verdict {
             Err(e) => o += &format!("read:{} ", named(chain(&e))?),
         }
     }
+    // Ingest's pass 1: heads, whole messages and skipped ones, as it skims.
+    let topics: Vec<usize> = (0..b.topics().len()).collect();
+    let keep = |topic: usize, index: u64| match (topic as u64 + index) % 3 {
+        0 => bag::Keep::Nothing,
+        1 => bag::Keep::Head,
+        _ => bag::Keep::Whole,
+    };
+    for m in b
+        .messages_skimmed(&topics, std::sync::Arc::new(keep))
+        .take(limit)
+    {
+        match m {
+            Ok(m) if m.topic >= b.topics().len() || m.data.len() > m.len => {
+                return Err(format!(
+                    "skimmed message of topic {}: {} of {} bytes",
+                    m.topic,
+                    m.data.len(),
+                    m.len
+                ));
+            }
+            Ok(_) => {}
+            Err(e) => o += &format!("skim:{} ", named(chain(&e))?),
+        }
+    }
     Ok(o)
 }
 

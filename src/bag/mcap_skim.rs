@@ -1,0 +1,483 @@
+//! Ingest's pass 1 over an MCAP file whose chunks are all uncompressed: the records are walked
+//! by their lengths and only what the caller keeps is read (a message's header and the first
+//! [`HEAD_BYTES`] of an image, all of a small message); the rest is passed over by position. On
+//! the 10 Hz 640x480 bag that is ~4 KiB of each 0.9 MB image message, where the linear reader
+//! reads, zero-fills and CRC-checks all 246 MB (issue 13).
+//!
+//! No CRC is checked here, as the bytes passed over are not read: whoever skims a file reads it
+//! again in full with its CRCs ([`super::mcap_storage::McapStream`], ingest's pass 2, before a
+//! part is written), so a damaged chunk still fails the bag. What is read is bounded by the
+//! record it belongs to and by the file's size; a record that claims more ends the file with an
+//! error. Records other than messages, channels and chunks are passed over unread (the linear
+//! reader parses and drops them).
+
+use super::compression;
+use super::mcap_check::check_record;
+use super::mcap_storage::{McapItem, McapItems, McapStreamError, RECORD_LENGTH_LIMIT};
+use super::stream::{HEAD_BYTES, Keep};
+use mcap::records::Record;
+use std::collections::BTreeMap;
+use std::fs::File;
+use std::os::unix::fs::FileExt;
+use std::sync::Arc;
+
+/// Opcodes (MCAP specification, records section).
+const MESSAGE: u8 = 0x05;
+const CHANNEL: u8 = 0x04;
+const CHUNK: u8 = 0x06;
+const FOOTER: u8 = 0x02;
+const DATA_END: u8 = 0x0f;
+/// Opcode and length before every record's content.
+const RECORD_HEAD: u64 = 1 + 8;
+/// Channel id, sequence, log time, publish time.
+const MESSAGE_HEAD: u64 = 2 + 4 + 8 + 8;
+/// A chunk's start and end times, uncompressed size, CRC and compression name's length.
+const CHUNK_FIXED: u64 = 8 + 8 + 8 + 4 + 4;
+
+/// The records of one uncompressed chunk still to be walked.
+struct ChunkSpan {
+    next: u64,
+    end: u64,
+}
+
+/// The file's messages in file order, read only as far as `keep` says.
+pub struct McapSkim {
+    file: File,
+    size: u64,
+    /// The next top-level record.
+    pos: u64,
+    chunk: Option<ChunkSpan>,
+    /// Topic by channel id, from the Channel records read so far.
+    topics: BTreeMap<u16, Arc<str>>,
+    buf: Vec<u8>,
+    done: bool,
+}
+
+fn le_u64(b: &[u8], at: usize) -> u64 {
+    let mut v = [0u8; 8];
+    v.copy_from_slice(&b[at..at + 8]);
+    u64::from_le_bytes(v)
+}
+
+fn corrupt(reason: String) -> McapStreamError {
+    McapStreamError::Record(reason)
+}
+
+impl McapSkim {
+    /// Starts after the magic of `file` (checked when the file was opened).
+    pub fn new(file: File) -> std::io::Result<McapSkim> {
+        let size = file.metadata()?.len();
+        Ok(McapSkim {
+            file,
+            size,
+            pos: mcap::MAGIC.len() as u64,
+            chunk: None,
+            topics: BTreeMap::new(),
+            buf: Vec::new(),
+            done: false,
+        })
+    }
+
+    /// Reads `len` bytes at `at` into `self.buf`.
+    fn read(&mut self, at: u64, len: u64) -> Result<(), McapStreamError> {
+        let len = usize::try_from(len).map_err(|_| corrupt(format!("{len} bytes at byte {at}")))?;
+        self.buf.resize(len, 0);
+        self.file
+            .read_exact_at(&mut self.buf, at)
+            .map_err(|e| McapStreamError::Mcap(e.into()))
+    }
+
+    /// The opcode and content span of the record at `at`, which must end by `limit`.
+    fn record(&mut self, at: u64, limit: u64) -> Result<(u8, u64, u64), McapStreamError> {
+        if at.saturating_add(RECORD_HEAD) > limit {
+            return Err(corrupt(format!(
+                "the record at byte {at} has no room for its opcode and length (the {} ends at \
+                 byte {limit})",
+                if limit == self.size { "file" } else { "chunk" }
+            )));
+        }
+        self.read(at, RECORD_HEAD)?;
+        let (op, len) = (self.buf[0], le_u64(&self.buf, 1));
+        let body = at + RECORD_HEAD;
+        match body.checked_add(len) {
+            Some(end) if end <= limit => Ok((op, body, end)),
+            _ => Err(corrupt(format!(
+                "the record at byte {at} (opcode 0x{op:02x}) claims {len} bytes, {} are left",
+                limit - body
+            ))),
+        }
+    }
+
+    /// Steps into the chunk whose content spans `body..end`.
+    fn enter_chunk(&mut self, body: u64, end: u64) -> Result<(), McapStreamError> {
+        let at = body - RECORD_HEAD;
+        if end - body < CHUNK_FIXED + 8 {
+            return Err(corrupt(format!(
+                "the chunk at byte {at} is too short for its header"
+            )));
+        }
+        self.read(body, CHUNK_FIXED)?;
+        let name_len = u64::from(u32::from_le_bytes([
+            self.buf[28],
+            self.buf[29],
+            self.buf[30],
+            self.buf[31],
+        ]));
+        if CHUNK_FIXED + name_len + 8 > end - body {
+            return Err(corrupt(format!(
+                "the chunk at byte {at} claims a {name_len}-byte compression name"
+            )));
+        }
+        if name_len > 0 {
+            self.read(body + CHUNK_FIXED, name_len)?;
+            return Err(corrupt(format!(
+                "the chunk at byte {at} is compressed ({}) where the summary's chunk index says \
+                 uncompressed",
+                String::from_utf8_lossy(&self.buf)
+            )));
+        }
+        self.read(body + CHUNK_FIXED, 8)?;
+        let records = body + CHUNK_FIXED + 8;
+        match records.checked_add(le_u64(&self.buf, 0)) {
+            Some(records_end) if records_end <= end => {
+                self.chunk = Some(ChunkSpan {
+                    next: records,
+                    end: records_end,
+                });
+                Ok(())
+            }
+            _ => Err(corrupt(format!(
+                "the chunk at byte {at} claims more records than it holds"
+            ))),
+        }
+    }
+
+    fn message(
+        &mut self,
+        body: u64,
+        end: u64,
+        keep: &mut dyn FnMut(u16) -> Keep,
+    ) -> Result<McapItem, McapStreamError> {
+        let len = end - body;
+        if len < MESSAGE_HEAD {
+            return Err(corrupt(format!(
+                "the message at byte {} has {len} bytes, less than a message header",
+                body - RECORD_HEAD
+            )));
+        }
+        if len > RECORD_LENGTH_LIMIT as u64 {
+            return Err(corrupt(format!(
+                "the message at byte {} claims {len} bytes (at most {RECORD_LENGTH_LIMIT})",
+                body - RECORD_HEAD
+            )));
+        }
+        let data_len = len - MESSAGE_HEAD;
+        let head = data_len.min(HEAD_BYTES as u64);
+        self.read(body, MESSAGE_HEAD + head)?;
+        let b = &self.buf;
+        let channel_id = u16::from_le_bytes([b[0], b[1]]);
+        let (log_time, publish_time) = (le_u64(b, 6), le_u64(b, 14));
+        let kept = keep(channel_id);
+        let head_bytes = &b[MESSAGE_HEAD as usize..];
+        let data = match kept {
+            Keep::Nothing => Vec::new(),
+            // Compressed data (sniffed, as the linear stream does) is read whole.
+            Keep::Head if !compression::is_zstd(head_bytes) => head_bytes.to_vec(),
+            _ if head == data_len => head_bytes.to_vec(),
+            _ => {
+                self.read(body + MESSAGE_HEAD, data_len)?;
+                std::mem::take(&mut self.buf)
+            }
+        };
+        Ok(McapItem {
+            channel_id,
+            topic: self.topics.get(&channel_id).cloned(),
+            log_time,
+            publish_time,
+            data,
+            len: data_len as usize,
+            kept,
+        })
+    }
+
+    fn channel(&mut self, body: u64, end: u64) -> Result<(), McapStreamError> {
+        if end - body > RECORD_LENGTH_LIMIT as u64 {
+            return Err(corrupt(format!(
+                "the channel record at byte {} claims {} bytes",
+                body - RECORD_HEAD,
+                end - body
+            )));
+        }
+        self.read(body, end - body)?;
+        check_record(CHANNEL, &self.buf).map_err(corrupt)?;
+        match mcap::parse_record(CHANNEL, &self.buf) {
+            Ok(Record::Channel(ch)) => {
+                self.topics.insert(ch.id, ch.topic.into());
+                Ok(())
+            }
+            Ok(_) => Ok(()),
+            Err(e) => Err(McapStreamError::Mcap(e)),
+        }
+    }
+
+    fn next_inner(
+        &mut self,
+        keep: &mut dyn FnMut(u16) -> Keep,
+    ) -> Option<Result<McapItem, McapStreamError>> {
+        loop {
+            let (at, limit) = match &self.chunk {
+                Some(c) if c.next < c.end => (c.next, c.end),
+                Some(_) => {
+                    self.chunk = None;
+                    continue;
+                }
+                None => (self.pos, self.size),
+            };
+            let (op, body, end) = match self.record(at, limit) {
+                Ok(r) => r,
+                Err(e) => return Some(Err(e)),
+            };
+            let in_chunk = match &mut self.chunk {
+                Some(c) => {
+                    c.next = end;
+                    true
+                }
+                None => {
+                    self.pos = end;
+                    false
+                }
+            };
+            let step = match op {
+                MESSAGE => return Some(self.message(body, end, keep)),
+                CHANNEL => self.channel(body, end),
+                CHUNK if !in_chunk => self.enter_chunk(body, end),
+                DATA_END | FOOTER if !in_chunk => return None,
+                _ => Ok(()),
+            };
+            if let Err(e) = step {
+                return Some(Err(e));
+            }
+        }
+    }
+}
+
+impl McapItems for McapSkim {
+    fn next_item(
+        &mut self,
+        keep: &mut dyn FnMut(u16) -> Keep,
+    ) -> Option<Result<McapItem, McapStreamError>> {
+        if self.done {
+            return None;
+        }
+        let item = self.next_inner(keep);
+        if !matches!(item, Some(Ok(_))) {
+            self.done = true;
+        }
+        item
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::super::mcap_storage::McapFile;
+    use super::super::write_mcap::{McapCompression, McapWriter, McapWriterOptions};
+    use super::*;
+    use std::path::{Path, PathBuf};
+
+    /// Writes a file of two topics with messages of 10 B to 9 KB (around `HEAD_BYTES`), in
+    /// chunks of `chunk_size`.
+    fn write(path: &Path, compression: McapCompression, chunk_size: u64) {
+        let mut w = McapWriter::create(
+            path,
+            McapWriterOptions {
+                compression,
+                chunk_size,
+                overwrite: true,
+            },
+        )
+        .unwrap();
+        let a = w.add_topic("/image", "sensor_msgs/msg/Image", "").unwrap();
+        let b = w.add_topic("/chatter", "std_msgs/msg/String", "").unwrap();
+        for i in 0..40i64 {
+            let len = [10, 4095, 4096, 4097, 9000][i as usize % 5];
+            let mut d: Vec<u8> = (0..len).map(|k| (k * 7 + i as usize) as u8).collect();
+            if i % 5 == 4 {
+                // A head that sniffs as zstd is read whole, as the linear stream does.
+                d[..4].copy_from_slice(&[0x28, 0xb5, 0x2f, 0xfd]);
+            }
+            let t = 1_700_000_000_000_000_000 + i * 1_000_000;
+            w.write_with_publish_time(a, t, t - 5, &d).unwrap();
+            w.write(b, t + 1, &d[..len.min(50)]).unwrap();
+        }
+        w.finish().unwrap();
+    }
+
+    fn keep_mix(channel: u16, n: &mut u32) -> Keep {
+        *n += 1;
+        match (u32::from(channel) + *n) % 3 {
+            0 => Keep::Nothing,
+            1 => Keep::Head,
+            _ => Keep::Whole,
+        }
+    }
+
+    type Seen = (u16, Option<String>, u64, u64, Vec<u8>, usize, Keep);
+
+    fn items(
+        mut next: impl FnMut(&mut dyn FnMut(u16) -> Keep) -> Option<Result<McapItem, McapStreamError>>,
+    ) -> Vec<Seen> {
+        let mut n = 0;
+        let mut out = Vec::new();
+        while let Some(item) = next(&mut |c| keep_mix(c, &mut n)) {
+            let m = item.unwrap();
+            out.push((
+                m.channel_id,
+                m.topic.map(|t| t.to_string()),
+                m.log_time,
+                m.publish_time,
+                m.data,
+                m.len,
+                m.kept,
+            ));
+        }
+        out
+    }
+
+    fn scratch(name: &str) -> PathBuf {
+        let dir = std::env::temp_dir().join(format!("canopy-skim-{name}-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        dir
+    }
+
+    #[test]
+    fn skims_the_messages_the_linear_stream_reads() {
+        let dir = scratch("same");
+        for (name, compression, chunk) in [
+            ("plain-chunks", McapCompression::None, 8192),
+            ("one-chunk", McapCompression::None, 1 << 20),
+            ("zstd", McapCompression::Zstd, 8192),
+            ("lz4", McapCompression::Lz4, 8192),
+        ] {
+            let path = dir.join(format!("{name}.mcap"));
+            write(&path, compression, chunk);
+            let file = McapFile::open(&path, &path).unwrap();
+            // Compressed chunks cannot be passed over: those files are read whole.
+            assert_eq!(
+                file.skimmable,
+                compression == McapCompression::None,
+                "{name}"
+            );
+            let Some(mut skim) = file.skim().unwrap() else {
+                assert!(file.skim().unwrap().is_none());
+                continue;
+            };
+            let mut linear = file.stream().unwrap();
+            let want = items(|k| linear.next_item(k));
+            let got = items(|k| skim.next_item(k));
+            assert_eq!(got.len(), 80, "{name}");
+            assert_eq!(got, want, "{name}");
+            // Heads were cut, something was passed over, a zstd-looking head was read whole.
+            assert!(
+                got.iter()
+                    .any(|m| m.6 == Keep::Head && m.4.len() == HEAD_BYTES && m.5 > HEAD_BYTES)
+            );
+            assert!(
+                got.iter()
+                    .any(|m| m.6 == Keep::Nothing && m.4.is_empty() && m.5 > 0)
+            );
+            assert!(
+                got.iter()
+                    .any(|m| m.6 == Keep::Head && m.4.len() == m.5 && m.5 > HEAD_BYTES)
+            );
+        }
+        // The real rosbag2 (C++ writer) files of data_samples are chunked uncompressed.
+        let real = Path::new(env!("CARGO_MANIFEST_DIR")).join("data_samples/real/bags");
+        for f in [
+            "cdr_test_mcap_v7/cdr_test_0.mcap",
+            "services_mcap_v8/bag_with_topics_and_service_events.mcap",
+        ] {
+            let path = real.join(f);
+            let file = McapFile::open(&path, &path).unwrap();
+            let mut skim = file.skim().unwrap().expect(f);
+            let mut linear = file.stream().unwrap();
+            let want = items(|k| linear.next_item(k));
+            assert!(!want.is_empty(), "{f}");
+            assert_eq!(items(|k| skim.next_item(k)), want, "{f}");
+        }
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    /// Every length field the skim follows, set to claim too much (or too little), and every
+    /// cut: an error or a clean end, never a panic, and no read past the record it is in.
+    #[test]
+    fn bad_lengths_and_cuts_end_the_file_with_an_error() {
+        let dir = scratch("bad");
+        let path = dir.join("plain.mcap");
+        write(&path, McapCompression::None, 8192);
+        let good = std::fs::read(&path).unwrap();
+        // Record starts, top level and inside chunks.
+        let mut starts = Vec::new();
+        let mut at = 8;
+        let mut data_end = 0;
+        while at + 9 <= good.len() {
+            let op = good[at];
+            starts.push(at);
+            if op == CHUNK {
+                let mut inner = at + 9 + CHUNK_FIXED as usize + 8;
+                let end = inner + le_u64(&good, at + 9 + CHUNK_FIXED as usize) as usize;
+                while inner < end {
+                    starts.push(inner);
+                    inner += 9 + le_u64(&good, inner + 1) as usize;
+                }
+            }
+            if op == DATA_END {
+                data_end = at;
+                break;
+            }
+            at += 9 + le_u64(&good, at + 1) as usize;
+        }
+        assert!(starts.len() > 100);
+        let run = |bytes: &[u8]| -> Result<usize, String> {
+            let p = dir.join("case.mcap");
+            std::fs::write(&p, bytes).unwrap();
+            let mut skim = McapSkim::new(File::open(&p).unwrap()).unwrap();
+            let mut n = 0;
+            let mut seen = 0;
+            while let Some(item) = skim.next_item(&mut |c| keep_mix(c, &mut n)) {
+                let m = item.map_err(|e| match e {
+                    McapStreamError::Record(r) => r,
+                    McapStreamError::Mcap(e) => e.to_string(),
+                })?;
+                assert!(m.data.len() <= bytes.len());
+                seen += 1;
+            }
+            Ok(seen)
+        };
+        assert_eq!(run(&good), Ok(80));
+        let mut errors = 0;
+        for &s in &starts {
+            for claim in [0u64, 3, 21, u64::MAX, u64::MAX / 2, good.len() as u64] {
+                let mut b = good.clone();
+                b[s + 1..s + 9].copy_from_slice(&claim.to_le_bytes());
+                errors += usize::from(run(&b).is_err());
+            }
+        }
+        assert!(
+            errors > starts.len() * 3,
+            "{errors} errors of {}",
+            starts.len() * 6
+        );
+        // Cut anywhere before the end of the data section.
+        assert!(data_end > 0);
+        for cut in (9..=data_end).step_by(97) {
+            let r = run(&good[..cut]);
+            assert!(r.is_err(), "cut at {cut}: {r:?}");
+        }
+        // A compressed chunk where the summary promised none is an error, not a misread.
+        let z = dir.join("zstd.mcap");
+        write(&z, McapCompression::Zstd, 8192);
+        let err = run(&std::fs::read(&z).unwrap()).unwrap_err();
+        assert!(err.contains("compressed (zstd)"), "{err}");
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+}
