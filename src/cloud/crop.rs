@@ -6,6 +6,7 @@
 use super::deproject::{CameraPoints, Deprojector, Depth, DepthRange};
 use super::error::CloudError;
 use super::fps_tree::{SoaPoints, TILE};
+use super::keep_f32::KeepF32;
 
 /// Largest deviation of `R R^T` from the identity (and of det R from 1) accepted as a rotation:
 /// loose enough for hand-written 4-decimal matrices, tight enough to catch a wrong matrix.
@@ -195,12 +196,7 @@ pub fn deproject_and_crop_into(
     extrinsic.validate()?;
     bbox.validate()?;
     out.clear_for(deprojector.intrinsics().pixel_count()?);
-    let frame = FrameCrop {
-        xs: &deprojector.tables().xs,
-        range: deprojector.range(),
-        extrinsic,
-        bbox,
-    };
+    let frame = FrameCrop::new(deprojector, extrinsic, bbox);
     let width = frame.xs.len();
     let mut row = RowPoints::new(width);
     let fill = pick_fill();
@@ -337,18 +333,13 @@ pub(crate) fn deproject_and_crop_tiled(
     // capacity from frame to frame (the image's size is checked by `for_each_row`).
     out.points.clear();
     out.pixel.clear();
-    let frame = FrameCrop {
-        xs: &deprojector.tables().xs,
-        range: deprojector.range(),
-        extrinsic,
-        bbox,
-    };
+    let frame = FrameCrop::new(deprojector, extrinsic, bbox);
     let (width, height) = (frame.xs.len(), deprojector.intrinsics().height as usize);
     let mut band = std::mem::take(&mut out.band);
     if band.len() != TILE || band[0].keep.len() != width {
         band = (0..TILE).map(|_| RowPoints::new(width)).collect();
     }
-    let fill = pick_fill();
+    let fill = pick_fill_keep();
     let mut kept = 0u32;
     let result = deprojector.for_each_row(depth, |v, yv, zs| {
         let r = v % TILE;
@@ -373,6 +364,8 @@ struct RowPoints {
     z: Vec<f32>,
     base: [Vec<f32>; 3],
     keep: Vec<bool>,
+    /// Pixels [`KeepF32`] was unsure of ([`RowPoints::fill_keep`]).
+    unsure: Vec<bool>,
 }
 
 /// What every row of a frame shares: the column ray table, the depth range, the extrinsic and
@@ -382,6 +375,23 @@ struct FrameCrop<'a> {
     range: DepthRange,
     extrinsic: &'a Extrinsic,
     bbox: &'a CropBox,
+    /// The same keep test in f32 ([`RowPoints::fill_keep`]).
+    keep32: KeepF32,
+}
+
+impl<'a> FrameCrop<'a> {
+    fn new(deprojector: &'a Deprojector, extrinsic: &'a Extrinsic, bbox: &'a CropBox) -> Self {
+        let tables = deprojector.tables();
+        let reach = |v: &[f32]| v.iter().fold(0.0f32, |m, x| m.max(x.abs()));
+        let range = deprojector.range();
+        Self {
+            xs: &tables.xs,
+            range,
+            extrinsic,
+            bbox,
+            keep32: KeepF32::new(extrinsic, bbox, range, reach(&tables.xs), reach(&tables.ys)),
+        }
+    }
 }
 
 /// [`RowPoints::fill`] for one row: the frame's setup, `ys[v]` and the row's depths.
@@ -395,6 +405,7 @@ impl RowPoints {
             z: zeros(),
             base: [zeros(), zeros(), zeros()],
             keep: vec![false; width],
+            unsure: vec![false; width],
         }
     }
 
@@ -407,6 +418,7 @@ impl RowPoints {
             range,
             extrinsic,
             bbox,
+            ..
         } = frame;
         let [cx, cy] = &mut self.cam;
         let [bx, by, bz] = &mut self.base;
@@ -426,6 +438,42 @@ impl RowPoints {
             (cx[u], cy[u]) = (cam[0], cam[1]);
             (bx[u], by[u], bz[u]) = (base[0], base[1], base[2]);
             keep[u] = range.accepts(z) & bbox.contains(base);
+        }
+    }
+
+    /// The camera points and kept flags of [`RowPoints::fill`], for the tiled cloud, which keeps
+    /// no base points: the flags from [`KeepF32`] (8 f32 lanes where `fill` has 4 f64 ones)
+    /// and, for the few pixels it is unsure of (within ~6 um of a face), from the definition,
+    /// so the same flags (a test compares them).
+    #[inline(always)]
+    fn fill_keep(&mut self, frame: &FrameCrop<'_>, yv: f32, zs: &[f32]) {
+        let xs = frame.xs;
+        let [cx, cy] = &mut self.cam;
+        let n = xs.len().min(zs.len());
+        let (cx, cy, keep, unsure) = (
+            &mut cx[..n],
+            &mut cy[..n],
+            &mut self.keep[..n],
+            &mut self.unsure[..n],
+        );
+        let mut any = false;
+        for u in 0..n {
+            let z = zs[u];
+            let (x, y) = (xs[u] * z, yv * z);
+            (cx[u], cy[u]) = (x, y);
+            let (k, not_sure) = frame.keep32.classify(x, y, z);
+            keep[u] = k;
+            unsure[u] = not_sure;
+            any |= not_sure;
+        }
+        if any {
+            for u in 0..n {
+                if unsure[u] {
+                    let cam = [cx[u], cy[u], zs[u]];
+                    keep[u] = frame.range.accepts(zs[u])
+                        & frame.bbox.contains(frame.extrinsic.apply(cam));
+                }
+            }
         }
     }
 
@@ -451,6 +499,23 @@ impl RowPoints {
 #[target_feature(enable = "avx2")]
 fn fill_avx2(row: &mut RowPoints, frame: &FrameCrop<'_>, yv: f32, zs: &[f32]) {
     row.fill(frame, yv, zs);
+}
+
+/// [`RowPoints::fill_keep`] compiled for AVX2 (8 f32 lanes).
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+fn fill_keep_avx2(row: &mut RowPoints, frame: &FrameCrop<'_>, yv: f32, zs: &[f32]) {
+    row.fill_keep(frame, yv, zs);
+}
+
+/// The widest [`RowPoints::fill_keep`] this CPU runs.
+fn pick_fill_keep() -> FillFn {
+    #[cfg(target_arch = "x86_64")]
+    if std::arch::is_x86_feature_detected!("avx2") {
+        // SAFETY: the CPU supports AVX2 (just detected), the only requirement.
+        return |row, frame, yv, zs| unsafe { fill_keep_avx2(row, frame, yv, zs) };
+    }
+    |row, frame, yv, zs| row.fill_keep(frame, yv, zs)
 }
 
 /// The widest row fill this CPU runs.
@@ -500,16 +565,31 @@ mod tests {
                     _ => rng.random_range(0.1..3.0),
                 })
                 .collect();
-            let yv = rng.random_range(-0.4..0.4);
+            let yv: f32 = rng.random_range(-0.4..0.4);
+            let ray = xs.iter().fold(0.0f32, |m, x| m.max(x.abs()));
             let frame = FrameCrop {
                 xs: &xs,
                 range,
                 extrinsic: &e,
                 bbox: &bbox,
+                keep32: KeepF32::new(&e, &bbox, range, ray, yv.abs()),
             };
             let (mut plain, mut fast) = (RowPoints::new(n), RowPoints::new(n));
             plain.fill(&frame, yv, &zs);
             pick_fill()(&mut fast, &frame, yv, &zs);
+            // The f32 keep test, plain and AVX2: the same camera points and flags.
+            for fill_keep in [
+                pick_fill_keep(),
+                |r: &mut RowPoints, f: &FrameCrop<'_>, yv: f32, zs: &[f32]| r.fill_keep(f, yv, zs),
+            ] {
+                let mut lean = RowPoints::new(n);
+                fill_keep(&mut lean, &frame, yv, &zs);
+                let cam_bits = |r: &RowPoints| -> Vec<u32> {
+                    r.cam.iter().flatten().map(|x| x.to_bits()).collect()
+                };
+                assert_eq!(cam_bits(&lean), cam_bits(&plain), "{n}");
+                assert_eq!(lean.keep, plain.keep, "{n}");
+            }
             let bits = |r: &RowPoints| {
                 let mut v: Vec<u32> = r
                     .cam

@@ -11,6 +11,7 @@ pub mod error;
 pub mod fps;
 mod fps_tree;
 pub mod intrinsics;
+mod keep_f32;
 pub mod pad;
 pub mod sample;
 
