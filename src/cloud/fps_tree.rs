@@ -102,8 +102,11 @@ const GROUP: usize = 16;
 
 /// `m = min(m, dist2(q, p))` over a leaf's points (SoA slices of one length, `idx` their original
 /// indices); returns the largest m afterwards and the lowest original index that has it, or
-/// (-1, NONE) when every point is selected.
-type LowerFn = fn(&mut [f64], &[f32], &[f32], &[f32], &[u32], [f64; 3]) -> (f64, u32);
+/// (-1, NONE) when every point is selected. `unsafe`: the loop may be compiled for CPU features
+/// ([`pick_lower`] picks one this CPU has), and a pointer to it is called directly: through a
+/// safe closure around it, each call went through a trampoline that moved the 12 arguments
+/// again (2.7% of an ingest run, issue 13).
+type LowerFn = unsafe fn(&mut [f64], &[f32], &[f32], &[f32], &[u32], [f64; 3]) -> (f64, u32);
 
 /// Lanes of the loops below: two AVX2 vectors of f64.
 const LANES: usize = 8;
@@ -259,8 +262,8 @@ fn lower_avx2(
 fn pick_lower() -> LowerFn {
     #[cfg(target_arch = "x86_64")]
     if std::arch::is_x86_feature_detected!("avx2") {
-        // SAFETY: the CPU supports AVX2 (just detected), the only requirement of `lower_avx2`.
-        return |md, xs, ys, zs, idx, p| unsafe { lower_avx2(md, xs, ys, zs, idx, p) };
+        // Callers may call it: the CPU supports AVX2 (just detected), its only requirement.
+        return lower_avx2;
     }
     lower_generic
 }
@@ -402,14 +405,17 @@ impl Tree {
     fn update_leaf(&mut self, pts: &SoaPoints, leaf: usize, p: [f64; 3]) -> u64 {
         let n = pts.len();
         let (s, e) = ((leaf * LEAF).min(n), ((leaf + 1) * LEAF).min(n));
-        let (best, best_i) = (self.lower)(
-            &mut self.min_d[s..e],
-            &pts.xs[s..e],
-            &pts.ys[s..e],
-            &pts.zs[s..e],
-            &pts.idx[s..e],
-            p,
-        );
+        // SAFETY: `self.lower` is `lower_generic` or what `pick_lower` chose for this CPU.
+        let (best, best_i) = unsafe {
+            (self.lower)(
+                &mut self.min_d[s..e],
+                &pts.xs[s..e],
+                &pts.ys[s..e],
+                &pts.zs[s..e],
+                &pts.idx[s..e],
+                p,
+            )
+        };
         let node = &mut self.leaves[leaf];
         (node.max, node.arg, node.arg_leaf) = if best_i == NONE {
             (-1.0, NONE, NONE)
@@ -568,7 +574,8 @@ mod tests {
             let (xs, ys, zs) = (axis(0), axis(1), axis(2));
             for lower in &loops {
                 let mut md = m0.clone();
-                let got = lower(&mut md, &xs, &ys, &zs, &idx, p.map(f64::from));
+                // SAFETY: the loops were picked for this CPU.
+                let got = unsafe { lower(&mut md, &xs, &ys, &zs, &idx, p.map(f64::from)) };
                 assert_eq!(md, want, "len {len}");
                 let want_max = if want_i == NONE { -1.0 } else { want_max };
                 assert_eq!(got, (want_max, want_i), "len {len}");
