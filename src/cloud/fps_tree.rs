@@ -94,7 +94,6 @@ struct Tree {
     leaves: Vec<Node>,
     groups: Vec<Node>,
     min_d: Vec<f64>,
-    lower: LowerFn,
 }
 
 /// Leaves per group.
@@ -102,10 +101,11 @@ const GROUP: usize = 16;
 
 /// `m = min(m, dist2(q, p))` over a leaf's points (SoA slices of one length, `idx` their original
 /// indices); returns the largest m afterwards and the lowest original index that has it, or
-/// (-1, NONE) when every point is selected. `unsafe`: the loop may be compiled for CPU features
-/// ([`pick_lower`] picks one this CPU has), and a pointer to it is called directly: through a
-/// safe closure around it, each call went through a trampoline that moved the 12 arguments
-/// again (2.7% of an ingest run, issue 13).
+/// (-1, NONE) when every point is selected. The picks' loop is compiled once per loop
+/// ([`run_on`]) with the loop inlined into it: through a function pointer (a safe closure around
+/// the AVX2 loop), each of a frame's ~23k leaf updates went through a trampoline that moved the
+/// 12 arguments again (2.7% of an ingest run, issue 13).
+#[cfg(test)]
 type LowerFn = unsafe fn(&mut [f64], &[f32], &[f32], &[f32], &[u32], [f64; 3]) -> (f64, u32);
 
 /// Lanes of the loops below: two AVX2 vectors of f64.
@@ -258,7 +258,8 @@ fn lower_avx2(
     (best, low)
 }
 
-/// The widest loop this CPU runs (checked once per FPS call).
+/// The widest loop this CPU runs.
+#[cfg(test)]
 fn pick_lower() -> LowerFn {
     #[cfg(target_arch = "x86_64")]
     if std::arch::is_x86_feature_detected!("avx2") {
@@ -274,7 +275,6 @@ impl Tree {
             leaves: Vec::new(),
             groups: Vec::new(),
             min_d: Vec::new(),
-            lower: lower_generic,
         }
     }
 
@@ -312,7 +312,6 @@ impl Tree {
         }));
         self.min_d.clear();
         self.min_d.resize(n, f64::INFINITY);
-        self.lower = pick_lower();
     }
 }
 
@@ -402,20 +401,24 @@ fn best_of(nodes: &[Node]) -> Node {
 
 impl Tree {
     /// Lowers the min-distances of a leaf's points with pick p and refreshes the leaf's arg-max.
-    fn update_leaf(&mut self, pts: &SoaPoints, leaf: usize, p: [f64; 3]) -> u64 {
+    #[inline(always)]
+    fn update_leaf(
+        &mut self,
+        pts: &SoaPoints,
+        leaf: usize,
+        p: [f64; 3],
+        lower: &impl Lower,
+    ) -> u64 {
         let n = pts.len();
         let (s, e) = ((leaf * LEAF).min(n), ((leaf + 1) * LEAF).min(n));
-        // SAFETY: `self.lower` is `lower_generic` or what `pick_lower` chose for this CPU.
-        let (best, best_i) = unsafe {
-            (self.lower)(
-                &mut self.min_d[s..e],
-                &pts.xs[s..e],
-                &pts.ys[s..e],
-                &pts.zs[s..e],
-                &pts.idx[s..e],
-                p,
-            )
-        };
+        let (best, best_i) = lower(
+            &mut self.min_d[s..e],
+            &pts.xs[s..e],
+            &pts.ys[s..e],
+            &pts.zs[s..e],
+            &pts.idx[s..e],
+            p,
+        );
         let node = &mut self.leaves[leaf];
         (node.max, node.arg, node.arg_leaf) = if best_i == NONE {
             (-1.0, NONE, NONE)
@@ -426,7 +429,14 @@ impl Tree {
     }
 
     /// Applies the pick at leaf-order position `pos` to every leaf and group that can change.
-    fn apply_pick(&mut self, pts: &SoaPoints, pos: usize, stats: &mut FpsStats) {
+    #[inline(always)]
+    fn apply_pick(
+        &mut self,
+        pts: &SoaPoints,
+        pos: usize,
+        stats: &mut FpsStats,
+        lower: &impl Lower,
+    ) {
         self.min_d[pos] = -1.0;
         let p = pts.point(pos).map(f64::from);
         let pick_leaf = pos / LEAF;
@@ -450,7 +460,7 @@ impl Tree {
                     skipped += 1;
                     continue;
                 }
-                updates += self.update_leaf(pts, l, p);
+                updates += self.update_leaf(pts, l, p, lower);
             }
             let best = best_of(&self.leaves[leaves]);
             let group = &mut self.groups[g];
@@ -486,7 +496,43 @@ pub(crate) fn run_ordered(pts: &SoaPoints, n: usize, start: usize) -> (Vec<u32>,
     })
 }
 
+/// A distance loop (see [`lower_generic`]).
+trait Lower: Fn(&mut [f64], &[f32], &[f32], &[f32], &[u32], [f64; 3]) -> (f64, u32) {}
+impl<F: Fn(&mut [f64], &[f32], &[f32], &[f32], &[u32], [f64; 3]) -> (f64, u32)> Lower for F {}
+
+/// The picks with the widest distance loop this CPU runs, inlined.
 fn run_on(tree: &mut Tree, pts: &SoaPoints, n: usize, start: usize) -> (Vec<u32>, FpsStats) {
+    #[cfg(target_arch = "x86_64")]
+    if std::arch::is_x86_feature_detected!("avx2") {
+        // SAFETY: the CPU supports AVX2 (just detected), the only requirement.
+        return unsafe { run_on_avx2(tree, pts, n, start) };
+    }
+    run_on_with(tree, pts, n, start, &lower_generic)
+}
+
+/// [`run_on_with`] compiled for AVX2, [`lower_avx2`] inlined into it.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+fn run_on_avx2(tree: &mut Tree, pts: &SoaPoints, n: usize, start: usize) -> (Vec<u32>, FpsStats) {
+    run_on_with(
+        tree,
+        pts,
+        n,
+        start,
+        &|md: &mut [f64], xs: &[f32], ys: &[f32], zs: &[f32], idx: &[u32], p: [f64; 3]| {
+            lower_avx2(md, xs, ys, zs, idx, p)
+        },
+    )
+}
+
+#[inline(always)]
+fn run_on_with(
+    tree: &mut Tree,
+    pts: &SoaPoints,
+    n: usize,
+    start: usize,
+    lower: &impl Lower,
+) -> (Vec<u32>, FpsStats) {
     let mut stats = FpsStats::default();
     let mut picks = Vec::with_capacity(n);
     let Some(mut pos) = pts.idx.iter().position(|&i| i as usize == start) else {
@@ -497,7 +543,7 @@ fn run_on(tree: &mut Tree, pts: &SoaPoints, n: usize, start: usize) -> (Vec<u32>
         if picks.len() == n {
             break;
         }
-        tree.apply_pick(pts, pos, &mut stats);
+        tree.apply_pick(pts, pos, &mut stats, lower);
         let best = best_of(&tree.groups);
         if best.arg == NONE {
             break; // unreachable while n <= points.len()
