@@ -22,17 +22,17 @@ use std::os::unix::fs::FileExt;
 use std::sync::Arc;
 
 /// Opcodes (MCAP specification, records section).
-const MESSAGE: u8 = 0x05;
-const CHANNEL: u8 = 0x04;
-const CHUNK: u8 = 0x06;
-const FOOTER: u8 = 0x02;
-const DATA_END: u8 = 0x0f;
+pub(super) const MESSAGE: u8 = 0x05;
+pub(super) const CHANNEL: u8 = 0x04;
+pub(super) const CHUNK: u8 = 0x06;
+pub(super) const FOOTER: u8 = 0x02;
+pub(super) const DATA_END: u8 = 0x0f;
 /// Opcode and length before every record's content.
-const RECORD_HEAD: u64 = 1 + 8;
+pub(super) const RECORD_HEAD: u64 = 1 + 8;
 /// Channel id, sequence, log time, publish time.
-const MESSAGE_HEAD: u64 = 2 + 4 + 8 + 8;
+pub(super) const MESSAGE_HEAD: u64 = 2 + 4 + 8 + 8;
 /// A chunk's start and end times, uncompressed size, CRC and compression name's length.
-const CHUNK_FIXED: u64 = 8 + 8 + 8 + 4 + 4;
+pub(super) const CHUNK_FIXED: u64 = 8 + 8 + 8 + 4 + 4;
 
 /// The records of one uncompressed chunk still to be walked.
 struct ChunkSpan {
@@ -53,7 +53,7 @@ pub struct McapSkim {
     done: bool,
 }
 
-fn le_u64(b: &[u8], at: usize) -> u64 {
+pub(super) fn le_u64(b: &[u8], at: usize) -> u64 {
     let mut v = [0u8; 8];
     v.copy_from_slice(&b[at..at + 8]);
     u64::from_le_bytes(v)
@@ -407,6 +407,115 @@ mod tests {
         std::fs::remove_dir_all(&dir).unwrap();
     }
 
+    fn outcome(
+        mut next: impl FnMut(&mut dyn FnMut(u16) -> Keep) -> Option<Result<McapItem, McapStreamError>>,
+    ) -> (Vec<Seen>, Option<String>) {
+        let mut n = 0;
+        let mut seen = Vec::new();
+        while let Some(item) = next(&mut |c| keep_mix(c, &mut n)) {
+            match item {
+                Ok(m) => seen.push((
+                    m.channel_id,
+                    m.topic.map(|t| t.to_string()),
+                    m.log_time,
+                    m.publish_time,
+                    m.data,
+                    m.len,
+                    m.kept,
+                )),
+                Err(McapStreamError::Mcap(e)) => return (seen, Some(e.to_string())),
+                Err(McapStreamError::Record(r)) => return (seen, Some(r)),
+            }
+        }
+        (seen, None)
+    }
+
+    /// The checked reader (pass 2) yields what the linear stream yields and fails where it
+    /// fails, with the same CRC errors: a flipped byte of image data or of a chunk's CRC (chunk
+    /// CRC), of a message index between chunks (data section CRC), of the footer's summary CRC.
+    #[test]
+    fn checked_reads_and_fails_as_the_linear_stream() {
+        use super::super::mcap_checked::McapChecked;
+        let dir = scratch("checked");
+        let path = dir.join("plain.mcap");
+        write(&path, McapCompression::None, 8192);
+        let good = std::fs::read(&path).unwrap();
+        // Record starts at top level: the 2nd chunk, the message index after it, the footer.
+        let mut tops = Vec::new();
+        let mut at = 8;
+        while at + 9 <= good.len() {
+            tops.push((at, good[at]));
+            if good[at] == FOOTER {
+                break;
+            }
+            at += 9 + le_u64(&good, at + 1) as usize;
+        }
+        let chunk = tops.iter().filter(|t| t.1 == CHUNK).nth(1).unwrap().0;
+        let index = tops.iter().find(|t| t.1 == 0x07 && t.0 > chunk).unwrap().0;
+        let footer = tops.iter().find(|t| t.1 == FOOTER).unwrap().0;
+        let chunk_len = le_u64(&good, chunk + 1) as usize;
+        let flip = |at: usize| {
+            let mut b = good.clone();
+            b[at] ^= 0x5a;
+            b
+        };
+        let cases = [
+            ("intact", good.clone(), None),
+            ("image byte", flip(chunk + chunk_len / 2), Some("Chunk CRC")),
+            ("chunk crc", flip(chunk + 9 + 24), Some("Chunk CRC")),
+            (
+                "message index",
+                flip(index + 9 + 6),
+                Some("Data section CRC"),
+            ),
+            (
+                "summary crc",
+                flip(footer + 9 + 16),
+                Some("Summary section CRC"),
+            ),
+        ];
+        for (name, bytes, error) in cases {
+            let p = dir.join(format!("{}.mcap", name.replace(' ', "_")));
+            std::fs::write(&p, &bytes).unwrap();
+            let file = McapFile::open(&p, &p).unwrap();
+            assert!(file.skimmable, "{name}");
+            let mut linear = file.stream().unwrap();
+            let mut checked = McapChecked::new(File::open(&p).unwrap()).unwrap();
+            let want = outcome(|k| linear.next_item(k));
+            let got = outcome(|k| checked.next_item(k));
+            assert_eq!(got, want, "{name}");
+            match error {
+                None => assert_eq!((got.0.len(), got.1), (80, None), "{name}"),
+                Some(e) => assert!(
+                    got.1.as_ref().is_some_and(|g| g.contains(e)),
+                    "{name}: {got:?}"
+                ),
+            }
+        }
+        // The real rosbag2 files, and chunks of 1 MiB.
+        let real = Path::new(env!("CARGO_MANIFEST_DIR")).join("data_samples/real/bags");
+        let one = dir.join("one-chunk.mcap");
+        write(&one, McapCompression::None, 1 << 20);
+        for path in [
+            real.join("cdr_test_mcap_v7/cdr_test_0.mcap"),
+            real.join("services_mcap_v8/bag_with_topics_and_service_events.mcap"),
+            one,
+        ] {
+            let file = McapFile::open(&path, &path).unwrap();
+            let mut linear = file.stream().unwrap();
+            let mut checked = file.checked().unwrap().unwrap();
+            let want = outcome(|k| linear.next_item(k));
+            assert!(!want.0.is_empty() && want.1.is_none(), "{}", path.display());
+            assert_eq!(
+                outcome(|k| checked.next_item(k)),
+                want,
+                "{}",
+                path.display()
+            );
+        }
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+
     /// Every length field the skim follows, set to claim too much (or too little), and every
     /// cut: an error or a clean end, never a panic, and no read past the record it is in.
     #[test]
@@ -437,7 +546,26 @@ mod tests {
             at += 9 + le_u64(&good, at + 1) as usize;
         }
         assert!(starts.len() > 100);
+        // The checked reader on every such file too: an error or the end, never a panic.
+        let checked = |bytes: &[u8]| -> Result<usize, String> {
+            let p = dir.join("case.mcap");
+            std::fs::write(&p, bytes).unwrap();
+            let text = |e: McapStreamError| match e {
+                McapStreamError::Record(r) => r,
+                McapStreamError::Mcap(e) => e.to_string(),
+            };
+            let mut r = super::super::mcap_checked::McapChecked::new(File::open(&p).unwrap())
+                .map_err(text)?;
+            let (mut n, mut seen) = (0, 0);
+            while let Some(item) = r.next_item(&mut |c| keep_mix(c, &mut n)) {
+                let m = item.map_err(text)?;
+                assert!(m.data.len() <= bytes.len());
+                seen += 1;
+            }
+            Ok(seen)
+        };
         let run = |bytes: &[u8]| -> Result<usize, String> {
+            let c = checked(bytes);
             let p = dir.join("case.mcap");
             std::fs::write(&p, bytes).unwrap();
             let mut skim = McapSkim::new(File::open(&p).unwrap()).unwrap();
@@ -451,8 +579,12 @@ mod tests {
                 assert!(m.data.len() <= bytes.len());
                 seen += 1;
             }
+            // Where the skim reads to the end, the checked reader, which reads and checks more,
+            // yields as many messages or fails.
+            assert!(c.is_err() || c == Ok(seen), "{c:?} against {seen}");
             Ok(seen)
         };
+        assert_eq!(checked(&good), Ok(80));
         assert_eq!(run(&good), Ok(80));
         let mut errors = 0;
         for &s in &starts {

@@ -7,6 +7,7 @@
 //! reader: memory follows the largest chunk, never the file size (no memory map).
 
 use super::mcap_check::{check_record, check_summary};
+use super::mcap_checked::McapChecked;
 use super::mcap_skim::McapSkim;
 use super::stream::{HEAD_BYTES, Keep};
 use super::{BagError, compression};
@@ -302,6 +303,27 @@ impl McapFile {
         McapSkim::new(f)
             .map(Some)
             .map_err(|e| BagError::io(&self.path, e))
+    }
+
+    /// The file's messages in file order, every byte read and every CRC checked, each kept
+    /// message read into its own buffer ([`super::mcap_checked`]); `None` when the file is not
+    /// [`McapFile::skimmable`] (its chunks are not all uncompressed).
+    pub fn checked(&self) -> Result<Option<McapChecked>, BagError> {
+        if !self.skimmable {
+            return Ok(None);
+        }
+        let f = std::fs::File::open(&self.read_path).map_err(|e| BagError::io(&self.path, e))?;
+        McapChecked::new(f).map(Some).map_err(|e| match e {
+            McapStreamError::Mcap(source) => BagError::Mcap {
+                path: self.path.clone(),
+                at: None,
+                source,
+            },
+            McapStreamError::Record(reason) => BagError::NotABag {
+                path: self.path.clone(),
+                reason,
+            },
+        })
     }
 
     /// Streams the file's messages in file order.

@@ -17,6 +17,7 @@ mod compression;
 mod error;
 pub mod info;
 mod mcap_check;
+mod mcap_checked;
 mod mcap_skim;
 mod mcap_storage;
 pub mod metadata;

@@ -120,9 +120,15 @@ impl<'a> Messages<'a> {
                 Ok(Current::Sqlite(db.stream(file.zstd, ids, plan)))
             }
             Storage::Mcap(m) => {
-                let skim = if self.skim { m.skim()? } else { None };
-                Ok(Current::Mcap(match skim {
-                    Some(skim) => Box::new(skim),
+                // Selective reads of a file of uncompressed chunks read it record by record:
+                // pass 1 skims, pass 2 reads every byte with its CRCs, each kept message once.
+                let direct: Option<Box<dyn McapItems + Send>> = match (&self.select, self.skim) {
+                    (_, true) => m.skim()?.map(|s| Box::new(s) as _),
+                    (Some(_), false) => m.checked()?.map(|c| Box::new(c) as _),
+                    (None, false) => None,
+                };
+                Ok(Current::Mcap(match direct {
+                    Some(direct) => direct,
                     None => Box::new(m.stream()?),
                 }))
             }

@@ -724,21 +724,31 @@ fn open_and_read(path: &Path, names: &Path, limit: usize) -> Verdict {
         1 => bag::Keep::Head,
         _ => bag::Keep::Whole,
     };
-    for m in b
-        .messages_skimmed(&topics, std::sync::Arc::new(keep))
-        .take(limit)
-    {
-        match m {
-            Ok(m) if m.topic >= b.topics().len() || m.data.len() > m.len => {
-                return Err(format!(
-                    "skimmed message of topic {}: {} of {} bytes",
-                    m.topic,
-                    m.data.len(),
-                    m.len
-                ));
+    // And its pass 2 (MCAP of uncompressed chunks: every byte read, every CRC checked).
+    let reads = [
+        (
+            "skim",
+            b.messages_skimmed(&topics, std::sync::Arc::new(keep)),
+        ),
+        (
+            "selected",
+            b.messages_selected(&topics, std::sync::Arc::new(keep)),
+        ),
+    ];
+    for (how, read) in reads {
+        for m in read.take(limit) {
+            match m {
+                Ok(m) if m.topic >= b.topics().len() || m.data.len() > m.len => {
+                    return Err(format!(
+                        "{how}: message of topic {}: {} of {} bytes",
+                        m.topic,
+                        m.data.len(),
+                        m.len
+                    ));
+                }
+                Ok(_) => {}
+                Err(e) => o += &format!("{how}:{} ", named(chain(&e))?),
             }
-            Ok(_) => {}
-            Err(e) => o += &format!("skim:{} ", named(chain(&e))?),
         }
     }
     Ok(o)
