@@ -49,6 +49,8 @@ pub struct McapChecked {
     chunk: Option<Chunk>,
     topics: BTreeMap<u16, Arc<str>>,
     scratch: Vec<u8>,
+    /// The file has ended or failed ([`McapItems::next_item`]).
+    done: bool,
 }
 
 fn corrupt(reason: String) -> McapStreamError {
@@ -71,6 +73,7 @@ impl McapChecked {
             chunk: None,
             topics: BTreeMap::new(),
             scratch: Vec::new(),
+            done: false,
         };
         let mut magic = [0u8; 8];
         r.read(&mut magic)?;
@@ -378,18 +381,14 @@ impl McapChecked {
 }
 
 impl McapItems for McapChecked {
-    fn next_item(
+    fn read_next(
         &mut self,
         keep: &mut dyn FnMut(u16) -> Keep,
     ) -> Option<Result<McapItem, McapStreamError>> {
-        if matches!(self.section, Section::Done) && self.chunk.is_none() {
-            return None;
-        }
-        let item = self.next_inner(keep);
-        if !matches!(item, Some(Ok(_))) {
-            self.section = Section::Done;
-            self.chunk = None;
-        }
-        item
+        self.next_inner(keep)
+    }
+
+    fn done(&mut self) -> &mut bool {
+        &mut self.done
     }
 }

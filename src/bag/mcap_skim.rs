@@ -262,18 +262,15 @@ impl McapSkim {
 }
 
 impl McapItems for McapSkim {
-    fn next_item(
+    fn read_next(
         &mut self,
         keep: &mut dyn FnMut(u16) -> Keep,
     ) -> Option<Result<McapItem, McapStreamError>> {
-        if self.done {
-            return None;
-        }
-        let item = self.next_inner(keep);
-        if !matches!(item, Some(Ok(_))) {
-            self.done = true;
-        }
-        item
+        self.next_inner(keep)
+    }
+
+    fn done(&mut self) -> &mut bool {
+        &mut self.done
     }
 }
 
@@ -323,24 +320,13 @@ mod tests {
 
     type Seen = (u16, Option<String>, u64, u64, Vec<u8>, usize, Keep);
 
+    /// The messages of a stream that must not fail.
     fn items(
-        mut next: impl FnMut(&mut dyn FnMut(u16) -> Keep) -> Option<Result<McapItem, McapStreamError>>,
+        next: impl FnMut(&mut dyn FnMut(u16) -> Keep) -> Option<Result<McapItem, McapStreamError>>,
     ) -> Vec<Seen> {
-        let mut n = 0;
-        let mut out = Vec::new();
-        while let Some(item) = next(&mut |c| keep_mix(c, &mut n)) {
-            let m = item.unwrap();
-            out.push((
-                m.channel_id,
-                m.topic.map(|t| t.to_string()),
-                m.log_time,
-                m.publish_time,
-                m.data,
-                m.len,
-                m.kept,
-            ));
-        }
-        out
+        let (seen, error) = outcome(next);
+        assert_eq!(error, None);
+        seen
     }
 
     fn scratch(name: &str) -> PathBuf {

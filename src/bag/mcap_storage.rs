@@ -373,14 +373,33 @@ pub struct McapItem {
     pub kept: Keep,
 }
 
-/// A file's messages one at a time: [`McapStream`] reads every byte, [`McapSkim`] what it keeps.
+/// A file's messages one at a time: [`McapStream`] and [`McapChecked`] read every byte,
+/// [`McapSkim`] what it keeps.
 pub trait McapItems {
     /// The next message, an error (after which the file yields nothing more), or the end.
     /// `keep` says, from a message's channel id, how much of its data to copy out.
     fn next_item(
         &mut self,
         keep: &mut dyn FnMut(u16) -> Keep,
+    ) -> Option<Result<McapItem, McapStreamError>> {
+        if *self.done() {
+            return None;
+        }
+        let item = self.read_next(keep);
+        if !matches!(item, Some(Ok(_))) {
+            *self.done() = true;
+        }
+        item
+    }
+
+    /// The next item as the file has it ([`McapItems::next_item`] stops after an error).
+    fn read_next(
+        &mut self,
+        keep: &mut dyn FnMut(u16) -> Keep,
     ) -> Option<Result<McapItem, McapStreamError>>;
+
+    /// Whether the file has ended or failed.
+    fn done(&mut self) -> &mut bool;
 }
 
 /// Why the stream of a file ended early.
@@ -402,23 +421,11 @@ pub struct McapStream {
 }
 
 impl McapItems for McapStream {
-    fn next_item(
-        &mut self,
-        keep: &mut dyn FnMut(u16) -> Keep,
-    ) -> Option<Result<McapItem, McapStreamError>> {
-        if self.done {
-            return None;
-        }
-        let item = self.next_inner(keep);
-        if !matches!(item, Some(Ok(_))) {
-            self.done = true;
-        }
-        item
+    fn done(&mut self) -> &mut bool {
+        &mut self.done
     }
-}
 
-impl McapStream {
-    fn next_inner(
+    fn read_next(
         &mut self,
         keep: &mut dyn FnMut(u16) -> Keep,
     ) -> Option<Result<McapItem, McapStreamError>> {

@@ -129,30 +129,6 @@ mod tests {
         range.accepts(p[2]) && bbox.contains(e.apply(p))
     }
 
-    fn rotation(rng: &mut ChaCha8Rng) -> [[f64; 3]; 3] {
-        // A unit quaternion to a matrix.
-        let q: [f64; 4] = std::array::from_fn(|_| rng.random_range(-1.0..1.0));
-        let n = q.iter().map(|v| v * v).sum::<f64>().sqrt();
-        let [w, x, y, z] = q.map(|v| v / n);
-        [
-            [
-                1.0 - 2.0 * (y * y + z * z),
-                2.0 * (x * y - w * z),
-                2.0 * (x * z + w * y),
-            ],
-            [
-                2.0 * (x * y + w * z),
-                1.0 - 2.0 * (x * x + z * z),
-                2.0 * (y * z - w * x),
-            ],
-            [
-                2.0 * (x * z - w * y),
-                2.0 * (y * z + w * x),
-                1.0 - 2.0 * (x * x + y * y),
-            ],
-        ]
-    }
-
     /// Camera points whose base points lie at every distance from the box's faces (0, within
     /// the margin, just past it, far), and at the depth range's ends: the f32 test is the
     /// definition wherever it is sure, and unsure only near a face.
@@ -162,7 +138,7 @@ mod tests {
         let (mut sure, mut unsure, mut near_sure) = (0u64, 0u64, 0u64);
         for case in 0..200 {
             let e = Extrinsic::new(
-                rotation(&mut rng),
+                crate::geometry::sample::random_rotation(&mut rng),
                 std::array::from_fn(|_| rng.random_range(-1.5..1.5)),
             )
             .unwrap();
