@@ -5,8 +5,8 @@
 //! reads, zero-fills and CRC-checks all 246 MB (issue 13).
 //!
 //! No CRC is checked here, as the bytes passed over are not read: whoever skims a file reads it
-//! again in full with its CRCs ([`super::mcap_storage::McapStream`], ingest's pass 2, before a
-//! part is written), so a damaged chunk still fails the bag. What is read is bounded by the
+//! again in full with its CRCs ([`super::mcap_checked`], ingest's pass 2, before a part is
+//! written), so a damaged chunk still fails the bag. What is read is bounded by the
 //! record it belongs to and by the file's size; a record that claims more ends the file with an
 //! error. Records other than messages, channels and chunks are passed over unread (the linear
 //! reader parses and drops them).

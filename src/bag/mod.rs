@@ -237,9 +237,10 @@ impl Bag {
     }
 
     /// The messages of `topics`, each read as far as `select` says (see [`Keep`]): ingest's
-    /// pass 1 takes only the headers of image messages, its pass 2 only the frames it samples.
-    /// Messages kept as [`Keep::Nothing`] are not yielded but keep their place: the other
-    /// messages' indices are those of [`Bag::messages_of`].
+    /// pass 2 takes only the frames it samples. Messages kept as [`Keep::Nothing`] are not
+    /// yielded but keep their place: the other messages' indices are those of
+    /// [`Bag::messages_of`]. An MCAP file of uncompressed chunks is read record by record, every
+    /// byte and CRC checked, each kept message read once (`mcap_checked`).
     pub fn messages_selected(&self, topics: &[usize], select: Selector) -> Messages<'_> {
         Messages::new(
             self,
