@@ -10,7 +10,8 @@
 use super::compression;
 use super::mcap_check::check_record;
 use super::mcap_skim::{
-    CHUNK, CHUNK_FIXED, DATA_END, FOOTER, MESSAGE, MESSAGE_HEAD, RECORD_HEAD, le_u64,
+    CHUNK, CHUNK_FIXED, DATA_END, FOOTER, MESSAGE, MESSAGE_HEAD, RECORD_HEAD, compressed_chunk,
+    corrupt, le_u32, le_u64, message_head, no_room, record_end,
 };
 use super::mcap_storage::{McapItem, McapItems, McapStreamError, RECORD_LENGTH_LIMIT};
 use super::stream::{HEAD_BYTES, Keep};
@@ -51,10 +52,6 @@ pub struct McapChecked {
     scratch: Vec<u8>,
     /// The file has ended or failed ([`McapItems::next_item`]).
     done: bool,
-}
-
-fn corrupt(reason: String) -> McapStreamError {
-    McapStreamError::Record(reason)
 }
 
 fn io(e: std::io::Error) -> McapStreamError {
@@ -155,10 +152,7 @@ impl McapChecked {
         let mut fixed = [0u8; CHUNK_FIXED as usize];
         self.read(&mut fixed)?;
         self.hash(&fixed);
-        let crc = u32::from_le_bytes([fixed[24], fixed[25], fixed[26], fixed[27]]);
-        let name_len = u64::from(u32::from_le_bytes([
-            fixed[28], fixed[29], fixed[30], fixed[31],
-        ]));
+        let (crc, name_len) = (le_u32(&fixed, 24), u64::from(le_u32(&fixed, 28)));
         if name_len + 8 > end - self.pos {
             return Err(corrupt(format!(
                 "the chunk at byte {at} claims a {name_len}-byte compression name"
@@ -167,11 +161,7 @@ impl McapChecked {
         self.read_scratch(name_len)?;
         self.hash_scratch();
         if name_len > 0 {
-            return Err(corrupt(format!(
-                "the chunk at byte {at} is compressed ({}) where the summary's chunk index says \
-                 uncompressed",
-                String::from_utf8_lossy(&self.scratch)
-            )));
+            return Err(compressed_chunk(at, &self.scratch));
         }
         let mut size = [0u8; 8];
         self.read(&mut size)?;
@@ -206,8 +196,7 @@ impl McapChecked {
         let mut head = [0u8; MESSAGE_HEAD as usize];
         self.read(&mut head)?;
         self.hash(&head);
-        let channel_id = u16::from_le_bytes([head[0], head[1]]);
-        let (log_time, publish_time) = (le_u64(&head, 6), le_u64(&head, 14));
+        let (channel_id, log_time, publish_time) = message_head(&head);
         let kept = keep(channel_id);
         let data_len = len - MESSAGE_HEAD;
         let data = if kept == Keep::Whole {
@@ -262,12 +251,7 @@ impl McapChecked {
         if self.scratch.len() < 4 {
             return Err(corrupt(format!("a {len}-byte data end record")));
         }
-        let saved = u32::from_le_bytes([
-            self.scratch[0],
-            self.scratch[1],
-            self.scratch[2],
-            self.scratch[3],
-        ]);
+        let saved = le_u32(&self.scratch, 0);
         if saved != 0 && saved != calculated {
             return Err(McapStreamError::Mcap(McapError::BadDataCrc {
                 saved,
@@ -290,12 +274,7 @@ impl McapChecked {
             return Err(corrupt(format!("a {len}-byte footer")));
         }
         h.update(&self.scratch[..16]);
-        let saved = u32::from_le_bytes([
-            self.scratch[16],
-            self.scratch[17],
-            self.scratch[18],
-            self.scratch[19],
-        ]);
+        let saved = le_u32(&self.scratch, 16);
         let calculated = h.finalize();
         if saved != 0 && saved != calculated {
             return Err(McapStreamError::Mcap(McapError::BadSummaryCrc {
@@ -333,26 +312,16 @@ impl McapChecked {
             let limit = self.chunk.as_ref().map_or(self.size, |c| c.records_end);
             let at = self.pos;
             if at.saturating_add(RECORD_HEAD) > limit {
-                return Some(Err(corrupt(format!(
-                    "the record at byte {at} has no room for its opcode and length (the {} ends \
-                     at byte {limit})",
-                    if in_chunk { "chunk" } else { "file" }
-                ))));
+                return Some(Err(no_room(at, limit, in_chunk)));
             }
             let mut head = [0u8; RECORD_HEAD as usize];
             if let Err(e) = self.read(&mut head) {
                 return Some(Err(e));
             }
             let (op, len) = (head[0], le_u64(&head, 1));
-            let end = match self.pos.checked_add(len) {
-                Some(end) if end <= limit => end,
-                _ => {
-                    return Some(Err(corrupt(format!(
-                        "the record at byte {at} (opcode 0x{op:02x}) claims {len} bytes, {} are \
-                         left",
-                        limit - self.pos
-                    ))));
-                }
+            let end = match record_end(at, op, len, self.pos, limit) {
+                Ok(end) => end,
+                Err(e) => return Some(Err(e)),
             };
             let step = match (op, in_chunk) {
                 (DATA_END, false) if matches!(self.section, Section::Data(_)) => self.data_end(len),

@@ -59,8 +59,56 @@ pub(super) fn le_u64(b: &[u8], at: usize) -> u64 {
     u64::from_le_bytes(v)
 }
 
-fn corrupt(reason: String) -> McapStreamError {
+pub(super) fn le_u32(b: &[u8], at: usize) -> u32 {
+    u32::from_le_bytes([b[at], b[at + 1], b[at + 2], b[at + 3]])
+}
+
+pub(super) fn corrupt(reason: String) -> McapStreamError {
     McapStreamError::Record(reason)
+}
+
+/// A record head at `at` that does not fit before `limit` (the end of its chunk or file).
+pub(super) fn no_room(at: u64, limit: u64, in_chunk: bool) -> McapStreamError {
+    corrupt(format!(
+        "the record at byte {at} has no room for its opcode and length (the {} ends at byte \
+         {limit})",
+        if in_chunk { "chunk" } else { "file" }
+    ))
+}
+
+/// Where the content (from `body`) of the record at `at` ends, checked against `limit`.
+pub(super) fn record_end(
+    at: u64,
+    op: u8,
+    len: u64,
+    body: u64,
+    limit: u64,
+) -> Result<u64, McapStreamError> {
+    match body.checked_add(len) {
+        Some(end) if end <= limit => Ok(end),
+        _ => Err(corrupt(format!(
+            "the record at byte {at} (opcode 0x{op:02x}) claims {len} bytes, {} are left",
+            limit - body
+        ))),
+    }
+}
+
+/// A chunk whose compression name is not empty, in a file the summary says has none.
+pub(super) fn compressed_chunk(at: u64, name: &[u8]) -> McapStreamError {
+    corrupt(format!(
+        "the chunk at byte {at} is compressed ({}) where the summary's chunk index says \
+         uncompressed",
+        String::from_utf8_lossy(name)
+    ))
+}
+
+/// Channel id, log time and publish time of a message header (channel, sequence, times).
+pub(super) fn message_head(b: &[u8]) -> (u16, u64, u64) {
+    (
+        u16::from_le_bytes([b[0], b[1]]),
+        le_u64(b, 6),
+        le_u64(b, 14),
+    )
 }
 
 impl McapSkim {
@@ -90,22 +138,12 @@ impl McapSkim {
     /// The opcode and content span of the record at `at`, which must end by `limit`.
     fn record(&mut self, at: u64, limit: u64) -> Result<(u8, u64, u64), McapStreamError> {
         if at.saturating_add(RECORD_HEAD) > limit {
-            return Err(corrupt(format!(
-                "the record at byte {at} has no room for its opcode and length (the {} ends at \
-                 byte {limit})",
-                if limit == self.size { "file" } else { "chunk" }
-            )));
+            return Err(no_room(at, limit, self.chunk.is_some()));
         }
         self.read(at, RECORD_HEAD)?;
         let (op, len) = (self.buf[0], le_u64(&self.buf, 1));
         let body = at + RECORD_HEAD;
-        match body.checked_add(len) {
-            Some(end) if end <= limit => Ok((op, body, end)),
-            _ => Err(corrupt(format!(
-                "the record at byte {at} (opcode 0x{op:02x}) claims {len} bytes, {} are left",
-                limit - body
-            ))),
-        }
+        Ok((op, body, record_end(at, op, len, body, limit)?))
     }
 
     /// Steps into the chunk whose content spans `body..end`.
@@ -117,12 +155,7 @@ impl McapSkim {
             )));
         }
         self.read(body, CHUNK_FIXED)?;
-        let name_len = u64::from(u32::from_le_bytes([
-            self.buf[28],
-            self.buf[29],
-            self.buf[30],
-            self.buf[31],
-        ]));
+        let name_len = u64::from(le_u32(&self.buf, 28));
         if CHUNK_FIXED + name_len + 8 > end - body {
             return Err(corrupt(format!(
                 "the chunk at byte {at} claims a {name_len}-byte compression name"
@@ -130,11 +163,7 @@ impl McapSkim {
         }
         if name_len > 0 {
             self.read(body + CHUNK_FIXED, name_len)?;
-            return Err(corrupt(format!(
-                "the chunk at byte {at} is compressed ({}) where the summary's chunk index says \
-                 uncompressed",
-                String::from_utf8_lossy(&self.buf)
-            )));
+            return Err(compressed_chunk(at, &self.buf));
         }
         self.read(body + CHUNK_FIXED, 8)?;
         let records = body + CHUNK_FIXED + 8;
@@ -175,8 +204,7 @@ impl McapSkim {
         let head = data_len.min(HEAD_BYTES as u64);
         self.read(body, MESSAGE_HEAD + head)?;
         let b = &self.buf;
-        let channel_id = u16::from_le_bytes([b[0], b[1]]);
-        let (log_time, publish_time) = (le_u64(b, 6), le_u64(b, 14));
+        let (channel_id, log_time, publish_time) = message_head(b);
         let kept = keep(channel_id);
         let head_bytes = &b[MESSAGE_HEAD as usize..];
         let data = match kept {
